@@ -1,0 +1,13 @@
+"""Array aliases. The verifier core uses numpy (float64) only; torch stays in ``learning`` and ``networks.torch``.
+
+Shapes are written in the docstrings: ``(..., n)`` for a batch of boxes or points of dimension ``n``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]

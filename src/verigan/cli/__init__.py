@@ -1,0 +1,1 @@
+"""The command line: `main.py` holds the lazy registry; one module per command."""
