@@ -9,7 +9,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import load_network, network_conventions
+from verigan.cli._options import _parse_numbers, load_network, network_conventions
 
 
 @click.group()
@@ -26,7 +26,8 @@ def info(file, nnet_normalization, input_scale):
     digest = hashlib.sha256(file.read_bytes()).hexdigest()
     click.echo(f"file        {file}")
     click.echo(f"sha256      {digest}")
-    click.echo(f"layers      {' -> '.join(str(s) for s in net.layer_sizes)}  ({len(net.weights)} affine, ReLU between)")
+    sizes = " -> ".join(str(s) for s in net.layer_sizes)
+    click.echo(f"layers      {sizes}  ({len(net.weights)} affine, ReLU between)")
     click.echo(f"parameters  {sum(w.size + b.size for w, b in zip(net.weights, net.biases, strict=True))}")
     click.echo(f"input       offset {_short(net.input_offset)}  scale {_short(net.input_scale)}")
     click.echo(f"output      offset {_short(net.output_offset)}  scale {_short(net.output_scale)}")
@@ -46,8 +47,12 @@ def _short(v: np.ndarray) -> str:
 
 @cli.command(name="eval")
 @click.argument("file", type=click.Path(path_type=Path))
-@click.option("--inputs", "inputs", required=True, type=click.Path(path_type=Path), help="(N, n_in) .npy array.")
-@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, n_out) .npy.")
+@click.option(
+    "--inputs", "inputs", required=True, type=click.Path(path_type=Path), help="(N, n_in) .npy array."
+)
+@click.option(
+    "--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, n_out) .npy."
+)
 @click.option("--dtype", type=click.Choice(["float64", "float32"]), default="float64", show_default=True)
 @network_conventions
 def eval_(file, inputs, out, dtype, nnet_normalization, input_scale):
@@ -63,6 +68,137 @@ def eval_(file, inputs, out, dtype, nnet_normalization, input_scale):
     y = net.evaluate(x, dtype=np.dtype(dtype))
     np.save(out, y)
     click.echo(f"wrote {out} {y.shape}")
+
+
+FORMATS = (".nnet", ".onnx", ".pt", ".pth")
+
+
+def save_network(net, path: Path, dtype: str = "float64") -> None:
+    """Write ``net`` in the format named by the extension of ``path`` (.nnet, .onnx, .pt)."""
+    suffix = path.suffix.lower()
+    if suffix == ".nnet":
+        from verigan.networks.nnet import save_nnet
+
+        save_nnet(net, path)
+    elif suffix == ".onnx":
+        from verigan.networks.onnx import save_onnx
+
+        save_onnx(net, path, dtype=dtype)
+    elif suffix in (".pt", ".pth"):
+        from verigan.networks.torch import save_pt
+
+        save_pt(net, path, dtype=dtype)
+    else:
+        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
+
+
+_DTYPE_OPTION = click.option(
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Number type of .onnx and .pt output (float64 keeps every weight; onnxruntime runs both).",
+)
+
+
+@cli.command()
+@click.argument("source", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("target", metavar="OUT", type=click.Path(path_type=Path))
+@_DTYPE_OPTION
+@network_conventions
+def convert(source, target, dtype, nnet_normalization, input_scale):
+    """Convert a network between .nnet, .onnx and .pt (format by extension).
+
+    The conventions options say how IN is read; OUT holds that network (transforms, domain included),
+    so .nnet -> .onnx (float64) -> .nnet keeps every weight bit-exact. A .pt file is a plain Linear/ReLU
+    stack: transforms are folded in and a domain becomes an exact ReLU clip layer.
+    """
+    if target.suffix.lower() not in FORMATS:
+        raise InputError(f"{target}: unknown network format {target.suffix!r} (expected .nnet, .onnx or .pt)")
+    net = load_network(source, nnet_normalization, input_scale)
+    save_network(net, target, dtype)
+    click.echo(f"wrote {target}  {' -> '.join(str(s) for s in net.layer_sizes)}")
+
+
+@cli.command()
+@click.option("--generator", required=True, type=click.Path(path_type=Path), help="G(z, s): image generator.")
+@click.option("--controller", required=True, type=click.Path(path_type=Path), help="Image controller.")
+@click.option(
+    "--coeffs",
+    default=None,
+    callback=_parse_numbers,
+    metavar="C1 ... Cm",
+    help="Control law: output c . controller(image), e.g. -0.74 -0.44 for the steering angle (degrees).",
+)
+@click.option(
+    "--image-scale", type=float, default=1.0, show_default=True, help="Controller sees scale*G+shift."
+)
+@click.option("--image-shift", type=float, default=0.0, show_default=True, help="(published: 0.5 and 0.5).")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help=".nnet, .onnx or .pt.")
+@click.option(
+    "--generator-normalization",
+    type=click.Choice(["apply", "ignore"]),
+    default="apply",
+    show_default=True,
+    help="How to read a .nnet generator (as --nnet-normalization).",
+)
+@click.option(
+    "--generator-input-scale",
+    default=None,
+    callback=_parse_numbers,
+    metavar="S1 ... Sn",
+    help="Divide the generator's physical inputs by these "
+    "(published: 1 1 6.366468343804353 17.248858791583547).",
+)
+@click.option(
+    "--controller-normalization",
+    type=click.Choice(["apply", "ignore"]),
+    default="apply",
+    show_default=True,
+    help="How to read a .nnet controller (as --nnet-normalization).",
+)
+@_DTYPE_OPTION
+def compose(
+    generator,
+    controller,
+    coeffs,
+    image_scale,
+    image_shift,
+    out,
+    generator_normalization,
+    generator_input_scale,
+    controller_normalization,
+    dtype,
+):
+    """Compose generator, controller and control law into one network from (z, s) to the control.
+
+    The published networks, as the paper used them (reproduces full_mlp_supervised.nnet, then the
+    steering law):
+
+    \b
+      verigan net compose --generator supervised_mlp.nnet --controller TinyTaxiNet.nnet
+        --generator-normalization ignore --generator-input-scale 1 1 6.366468343804353 17.248858791583547
+        --controller-normalization ignore --image-scale 0.5 --image-shift 0.5 --coeffs -0.74 -0.44
+        --out phi.nnet
+
+    A controller domain (its NNet clip when read with apply) is kept exactly by one extra ReLU layer.
+    """
+    from verigan.networks.compose import compose as compose_networks
+
+    if out.suffix.lower() not in FORMATS:
+        raise InputError(f"{out}: unknown network format {out.suffix!r} (expected .nnet, .onnx or .pt)")
+    g = load_network(generator, generator_normalization, generator_input_scale)
+    c = load_network(controller, controller_normalization, None)
+    net = compose_networks(
+        g,
+        c,
+        coeffs,
+        image_scale=image_scale,
+        image_shift=image_shift,
+        names=(f"generator {generator}", f"controller {controller}"),
+    )
+    save_network(net, out, dtype)
+    click.echo(f"wrote {out}  {' -> '.join(str(s) for s in net.layer_sizes)}")
 
 
 def read_npy(path: Path) -> np.ndarray:
