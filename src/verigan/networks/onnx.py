@@ -164,8 +164,8 @@ class _Reader:
         if not (np.issubdtype(value.dtype, np.floating) or np.issubdtype(value.dtype, np.integer)):
             raise self.error(f"{what} has dtype {value.dtype}, expected a number type")
         if np.issubdtype(value.dtype, np.floating):
-            if not np.isfinite(value).all():
-                raise self.error(f"{what} contains NaN or infinite values")
+            if np.isnan(value).any():
+                raise self.error(f"{what} contains NaN values")
             return value.astype(np.float64)
         return value
 
@@ -223,9 +223,12 @@ class _Reader:
             raise self.error(f"{where}: input {index + 1} is missing")
         return self.constants[node.input[index]]
 
-    def _vector(self, value: np.ndarray, n: int, shape: tuple[int, ...], where: str) -> Array:
-        """A constant broadcast over the features ``shape`` (product ``n``) as a ``(n,)`` vector."""
-        value = np.asarray(value, dtype=np.float64)
+    def _vector(self, value, n: int, shape: tuple[int, ...], where: str, *, bounds: bool = False) -> Array:
+        """A constant broadcast over the features ``shape`` (product ``n``) as a ``(n,)`` vector.
+
+        Only bounds (Clip/Max/Min) may be infinite.
+        """
+        value = self._finite(value, where, allow_inf=bounds)
         try:
             fits = np.broadcast_shapes(value.shape, (1, *shape)) == (1, *shape)
         except ValueError:
@@ -235,6 +238,12 @@ class _Reader:
                 f"{where}: constant of shape {value.shape} does not fit data of shape (N, {shape})"
             )
         return np.broadcast_to(value, (1, *shape)).reshape(n).copy()
+
+    def _finite(self, value, where: str, *, allow_inf: bool = False) -> Array:
+        value = np.asarray(value, dtype=np.float64)
+        if np.isnan(value).any() or (not allow_inf and not np.isfinite(value).all()):
+            raise self.error(f"{where}: constant contains NaN or infinite values")
+        return value
 
     def _node(self, node, where, current, shape, batch, items) -> tuple[int, ...]:
         from onnx import helper
@@ -283,7 +292,7 @@ class _Reader:
             weight = b if int(attrs.get("transB", 0)) else b.T
             if weight.shape[1] != n:
                 raise self.error(f"{where}: weight has shape {b.shape}, but the data has {n} features")
-            weight = float(attrs.get("alpha", 1.0)) * np.asarray(weight, dtype=np.float64)
+            weight = float(attrs.get("alpha", 1.0)) * self._finite(weight, where)
             c = self._operand(node, 2, where, optional=True)
             m = weight.shape[0]
             bias = (
@@ -348,16 +357,16 @@ class _Reader:
             lo = attrs.get("min") if lo is None and "min" in attrs else lo
             hi = attrs.get("max") if hi is None and "max" in attrs else hi
             if lo is not None:
-                lower = self._vector(lo, n, shape, where)
+                lower = self._vector(lo, n, shape, where, bounds=True)
             if hi is not None:
-                upper = self._vector(hi, n, shape, where)
+                upper = self._vector(hi, n, shape, where, bounds=True)
         else:
             if len(node.input) != 2:
                 raise self.error(
                     f"{where}: {node.op_type} of {len(node.input)} inputs; expected data and a constant"
                 )
             i = list(node.input).index(current)
-            value = self._vector(self._operand(node, 1 - i, where), n, shape, where)
+            value = self._vector(self._operand(node, 1 - i, where), n, shape, where, bounds=True)
             if node.op_type == "Max":
                 lower = value
             else:
