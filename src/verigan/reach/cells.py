@@ -189,7 +189,9 @@ def load_bounds(path) -> BoundsFile:
             raise StoreError(f"{path}: {key} contains NaN or infinite values")
         if not (np.diff(e) > 0).all():
             k = int(np.argmin(np.diff(e) > 0))
-            raise StoreError(f"{path}: {key} is not strictly increasing (edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})")
+            raise StoreError(
+                f"{path}: {key} is not strictly increasing (edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})"
+            )
         edges[key] = e
     grid = Grid(edges["p_edges"], edges["theta_edges"])
     cells = {}
@@ -213,7 +215,9 @@ def load_bounds(path) -> BoundsFile:
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         i_p, i_t = divmod(k, grid.shape[1])
-        raise StoreError(f"{path}: phi_min > phi_max in cell [{i_p}, {i_t}] ({float(lo[k])!r} > {float(hi[k])!r})")
+        raise StoreError(
+            f"{path}: phi_min > phi_max in cell [{i_p}, {i_t}] ({float(lo[k])!r} > {float(hi[k])!r})"
+        )
     n = grid.n_cells
     table = ControlTable(
         Partition.from_grid(grid),

@@ -90,8 +90,8 @@ def successor_graph(
 
     # base-grid cells touched (clamped ranges): candidates for the exact test
     r_lo, r_hi = grid.index_ranges(lo_k, hi_k)
-    n_p = r_hi[:, 0] - r_lo[:, 0] + 1
-    n_t = r_hi[:, 1] - r_lo[:, 1] + 1
+    n_p = np.maximum(r_hi[:, 0] - r_lo[:, 0] + 1, 0)  # an inverted box (lower > upper) touches nothing
+    n_t = np.maximum(r_hi[:, 1] - r_lo[:, 1] + 1, 0)
     counts = n_p * n_t
     src = np.repeat(known, counts)
     offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
