@@ -1,6 +1,7 @@
-"""An independent, literal re-implementation of the paper's reachability code (sisl/VerifyGAN, model_check.jl and
-tree_utils.jl): a kd-tree of leaves, ``get_overlapping_nodes``, value iteration for P1 and ``forward_reach`` for P2.
-Slow loops on purpose; only for small dyadic grids, where the tree's midpoint splits equal the linspace edges."""
+"""An independent, literal re-implementation of the paper's reachability code (sisl/VerifyGAN, model_check.jl
+and tree_utils.jl): a kd-tree of leaves, ``get_overlapping_nodes``, value iteration for P1 and
+``forward_reach`` for P2. Slow loops on purpose; only for small dyadic grids, where the tree's midpoint splits
+equal the linspace edges."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hand-made bounds tables for the reach tests: grids, control tables and bounds files written as the layout says."""
+"""Hand-made bounds tables for the reach tests: grids, control tables, bounds files in the layout."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from verigan.reach.cells import ControlTable, Grid, Partition
 
 
 def grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16)) -> Grid:
-    """A uniform grid from (lo, hi, n) per dimension, edges by np.linspace as ``verigan bounds`` writes them."""
+    """A uniform grid from (lo, hi, n) per dimension, edges by np.linspace as ``verigan bounds`` has them."""
     return Grid(np.linspace(p[0], p[1], p[2] + 1), np.linspace(theta[0], theta[1], theta[2] + 1))
 
 
@@ -21,7 +21,7 @@ def table(g: Grid, phi_min, phi_max) -> ControlTable:
 
 
 def linear_table(g: Grid, widen=1.0) -> ControlTable:
-    """Bounds of the steering law φ = −0.74 p − 0.44 θ over each cell (exact for a perfect perception), widened."""
+    """Bounds of the law φ = −0.74 p − 0.44 θ over each cell (as for perfect perception), widened."""
     lower, upper = Partition.from_grid(g).lower, Partition.from_grid(g).upper
     a = -0.74 * upper[:, 0] - 0.44 * upper[:, 1]
     b = -0.74 * lower[:, 0] - 0.44 * lower[:, 1]
@@ -29,7 +29,7 @@ def linear_table(g: Grid, widen=1.0) -> ControlTable:
 
 
 def write_bounds(path, g: Grid, phi_min, phi_max, /, **extra):
-    """Write a bounds .npz in the layout of ``verigan bounds``; ``extra`` overrides (None: drops) or adds keys."""
+    """Write a bounds .npz in the layout of ``verigan bounds``; ``extra`` overrides (None drops) or adds."""
     phi_min = np.broadcast_to(np.asarray(phi_min, dtype=np.float64), g.shape)
     phi_max = np.broadcast_to(np.asarray(phi_max, dtype=np.float64), g.shape)
     keys = dict(

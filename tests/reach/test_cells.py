@@ -1,4 +1,4 @@
-"""Cells: the bounds-file reader (validation, one message per problem) and the closed, clamped overlap ranges."""
+"""Cells: the bounds-file reader (validation, one message per problem), closed and clamped overlaps."""
 
 from __future__ import annotations
 

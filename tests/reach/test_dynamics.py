@@ -1,4 +1,4 @@
-"""Dynamics: the substep formulas, and soundness of the corner rule (property test with switching steering)."""
+"""Dynamics: the substep formulas, and soundness of the corner rule (property test, switching steering)."""
 
 from __future__ import annotations
 

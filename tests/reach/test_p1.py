@@ -1,4 +1,4 @@
-"""P1: hand-made graphs and tables with known answers, the paper's value iteration, and closed-loop simulation."""
+"""P1: hand-made graphs and tables with known answers, the paper's value iteration, closed-loop simulation."""
 
 from __future__ import annotations
 
@@ -39,8 +39,8 @@ def test_hand_graph():
 
 
 def test_straight_ahead_is_never_safe():
-    # φ ≡ 0: headings spread over closed θ edges to every column, and a column with θ ≥ 1.875° > 0 drifts in p by
-    # at least 5 sin 1.875° per step until it leaves the runway: no cell is safe.
+    # φ ≡ 0: headings spread over closed θ edges to every column, and a column with θ ≥ 1.875° > 0 drifts in p
+    # by at least 5 sin 1.875° per step until it leaves the runway: no cell is safe.
     g = grid(p=(-11, 11, 16), theta=(-30, 30, 32))
     t = table(g, 0.0, 0.0)
     graph = from_table(t)

@@ -34,8 +34,8 @@ def test_hand_graph_not_accumulated_and_convergence_step():
 
 
 def test_straight_ahead_spreads_one_theta_cell_per_step():
-    # φ ≡ 0 from the cell p ∈ [0, 1], θ ∈ [0, 10]: each step adds the θ-neighbours (closed edges) and the p range
-    # grows to [min p + 5 sin θ_min, max p + 5 sin θ_max] over the reached cells
+    # φ ≡ 0 from the cell p ∈ [0, 1], θ ∈ [0, 10]: each step adds the θ-neighbours (closed edges) and the p
+    # range grows to [min p + 5 sin θ_min, max p + 5 sin θ_max] over the reached cells
     g = Grid(np.arange(-20.0, 21.0), np.arange(-30.0, 31.0, 10.0))
     t = table(g, 0.0, 0.0)
     init = p2.initial_set(t.partition, [0.2, 1.0], [0.8, 9.0])

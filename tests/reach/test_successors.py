@@ -1,4 +1,4 @@
-"""Successor graph: closed-boundary overlaps, clamp vs fail, refined partitions, and the paper's kd-tree search."""
+"""Successor graph: closed overlaps, clamp vs fail, refined partitions, and the paper's kd-tree search."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def _cells(g, flat):
 
 
 def test_hand_computed_successors_straight_ahead():
-    # 1 m × 30° cells; φ ≡ 0: cell p ∈ [0, 1], θ ∈ [0, 30] moves to p ∈ [0, 1 + 5 sin 30°] = [0, 3.5], θ unchanged
+    # 1 m × 30° cells; φ ≡ 0: cell p ∈ [0, 1], θ ∈ [0, 30] moves to p ∈ [0, 1 + 5 sin 30°] = [0, 3.5]
     g = Grid(np.arange(-5.0, 6.0), np.array([-60.0, -30.0, 0.0, 30.0, 60.0]))
     graph = from_table(table(g, 0.0, 0.0))
     c = 5 * 4 + 2  # i_p = 5 (p ∈ [0, 1]), i_θ = 2 (θ ∈ [0, 30])

@@ -1,7 +1,7 @@
 """Closed-loop reachability over cells: successor boxes, successor graph, P1 safe cells, P2 reachable sets.
 
-``reach.p1.solve``, ``reach.p2.solve`` take a `SuccessorGraph`; `successors.from_table` builds it from per-cell
-control bounds. Only ``reach.refine`` talks to the verifier (``verigan.optimize``).
+``reach.p1.solve``, ``reach.p2.solve`` take a `SuccessorGraph`; `successors.from_table` builds it from
+per-cell control bounds. Only ``reach.refine`` talks to the verifier (``verigan.optimize``).
 """
 
 from verigan.reach.cells import BoundsFile as BoundsFile

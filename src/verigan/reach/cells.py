@@ -1,10 +1,10 @@
 """Cells of the state space and the per-cell control bounds that drive reachability.
 
-The state is (p, θ): crosstrack error p in metres, heading error θ in degrees. The paper covers it with a uniform
-grid of cells (`Grid`, edges as written by ``verigan bounds``); adaptive refinement turns that grid into a
-`Partition`, a list of axis-aligned cells of different sizes, each inside one base-grid cell. Every cell carries
-sound control bounds φ_min ≤ φ ≤ φ_max (degrees) over all latent codes and states in it (`ControlTable`), or NaN
-where they were not computed ("unknown": treated as failing by P1).
+The state is (p, θ): crosstrack error p in metres, heading error θ in degrees. The paper covers it with a
+uniform grid of cells (`Grid`, edges as written by ``verigan bounds``); adaptive refinement turns that grid
+into a `Partition`, a list of axis-aligned cells of different sizes, each inside one base-grid cell. Every
+cell carries sound control bounds φ_min ≤ φ ≤ φ_max (degrees) over all latent codes and states in it
+(`ControlTable`), or NaN where they were not computed ("unknown": treated as failing by P1).
 
 `load_bounds` is the one reader of the bounds ``.npz`` layout (keys ``p_edges``, ``theta_edges``, ``phi_min``,
 ``phi_max``, and optionally ``gap_min``, ``gap_max``, ``converged`` and settings).
@@ -27,7 +27,7 @@ RUNWAY_HALF_WIDTH = 10.0
 
 @dataclass(frozen=True, eq=False)
 class Grid:
-    """A rectilinear grid over (p, θ): cell ``[i_p, i_θ]`` is ``[p_edges[i_p], p_edges[i_p+1]] × [θ_edges[i_θ], ...]``.
+    """A rectilinear grid over (p, θ): cell ``[i_p, i_θ]`` lies between edges i_p, i_p + 1 and i_θ, i_θ + 1.
 
     Attributes:
         p_edges: (n_p + 1,) strictly increasing, metres.
@@ -46,7 +46,7 @@ class Grid:
         return self.shape[0] * self.shape[1]
 
     def cell_boxes(self) -> tuple[Array, Array]:
-        """Lower and upper corners of every cell, (n_p·n_θ, 2) each, flattened in C order (index i_p·n_θ + i_θ)."""
+        """Lower and upper corners of every cell, (n_p·n_θ, 2) each, in C order (flat index i_p·n_θ + i_θ)."""
         lp, lt = np.meshgrid(self.p_edges[:-1], self.theta_edges[:-1], indexing="ij")
         up, ut = np.meshgrid(self.p_edges[1:], self.theta_edges[1:], indexing="ij")
         lower = np.stack([lp.ravel(), lt.ravel()], axis=1)
@@ -64,11 +64,11 @@ class Grid:
     def index_ranges(self, lower: Array, upper: Array) -> tuple[IntArray, IntArray]:
         """Clamped index ranges of the grid cells a box touches, per dimension (the paper's overlap rule).
 
-        A cell touches box ``[lower, upper]`` when, in each dimension, its lower edge is ≤ the box's upper end (or it is
-        the first cell) and its upper edge is ≥ the box's lower end (or it is the last cell): closed intervals, so an
-        edge exactly on a box end touches both cells, and boxes beyond the grid land in the edge cells (clamping),
-        exactly as the kd-tree search of the paper's code (``get_overlapping_nodes``) does with the interior edges
-        as splits.
+        A cell touches box ``[lower, upper]`` when, in each dimension, its lower edge is ≤ the box's upper end
+        (or it is the first cell) and its upper edge is ≥ the box's lower end (or it is the last cell): closed
+        intervals, so an edge exactly on a box end touches both cells, and boxes beyond the grid land in the
+        edge cells (clamping), exactly as the kd-tree search of the paper's code (``get_overlapping_nodes``)
+        does with the interior edges as splits.
 
         Arguments:
             lower, upper: (B, 2) finite boxes.
@@ -115,7 +115,7 @@ class Partition:
         return np.prod(self.upper - self.lower, axis=1)
 
     def off_runway(self) -> BoolArray:
-        """(C,) cells reaching beyond the runway edges: p_min < −10 or p_max > 10 (the paper's failure cells)."""
+        """(C,) cells reaching past the runway: p_min < −10 or p_max > 10 (the paper's failure cells)."""
         return (self.lower[:, 0] < -RUNWAY_HALF_WIDTH) | (self.upper[:, 0] > RUNWAY_HALF_WIDTH)
 
 
@@ -125,9 +125,11 @@ class ControlTable:
 
     Attributes:
         partition: the cells.
-        phi_min, phi_max: (C,) steering bounds in degrees; sound (φ_min ≤ every φ over the cell); NaN = not computed.
+        phi_min, phi_max: (C,) steering bounds in degrees; sound (φ_min ≤ every φ over the cell); NaN = not
+            computed.
         gap_min, gap_max: (C,) certified optimality gaps of those bounds (NaN where unknown), degrees.
-        converged: (C,) whether the bound search converged to tolerance (informative; the bounds are sound anyway).
+        converged: (C,) whether the bound search converged to tolerance (informative; the bounds are sound
+            anyway).
     """
 
     partition: Partition
@@ -138,7 +140,7 @@ class ControlTable:
     converged: BoolArray
 
     def unknown(self) -> BoolArray:
-        """(C,) cells without usable bounds (NaN or infinite): P1 counts them as failing, P2 as reaching everywhere."""
+        """(C,) cells without usable bounds (NaN or infinite): failing in P1, reaching everywhere in P2."""
         return ~(np.isfinite(self.phi_min) & np.isfinite(self.phi_max))
 
 
@@ -159,12 +161,13 @@ def load_bounds(path) -> BoundsFile:
     """Read and validate a bounds ``.npz`` (written by ``verigan bounds``); the only reader of that layout.
 
     Arrays ``phi_min``, ``phi_max`` (and ``gap_min``, ``gap_max``, ``converged`` when present) are (n_p, n_θ),
-    indexed ``[i_p, i_θ]``; they are flattened to the partition's C order. Non-finite φ bounds mark unknown cells.
+    indexed ``[i_p, i_θ]``; they are flattened to the partition's C order. Non-finite φ bounds mark unknown
+    cells.
 
     Raises:
         InputError: the file does not exist.
-        StoreError: not a readable npz, a key missing, wrong shapes or dtypes, edges not strictly increasing or
-            not finite, or phi_min > phi_max in some cell; the message names the file and the problem.
+        StoreError: not a readable npz, a key missing, wrong shapes or dtypes, edges not strictly increasing
+            or not finite, or phi_min > phi_max in some cell; the message names the file and the problem.
     """
     path = Path(path)
     if not path.exists():
@@ -190,7 +193,8 @@ def load_bounds(path) -> BoundsFile:
         if not (np.diff(e) > 0).all():
             k = int(np.argmin(np.diff(e) > 0))
             raise StoreError(
-                f"{path}: {key} is not strictly increasing (edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})"
+                f"{path}: {key} is not strictly increasing "
+                f"(edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})"
             )
         edges[key] = e
     grid = Grid(edges["p_edges"], edges["theta_edges"])
@@ -201,7 +205,8 @@ def load_bounds(path) -> BoundsFile:
         a = arrays[key]
         if a.shape != grid.shape:
             raise StoreError(
-                f"{path}: {key} has shape {a.shape}, expected {grid.shape} (n_p, n_θ) from p_edges and theta_edges"
+                f"{path}: {key} has shape {a.shape}, "
+                f"expected {grid.shape} (n_p, n_θ) from p_edges and theta_edges"
             )
         if key == "converged":
             if a.dtype != np.bool_:

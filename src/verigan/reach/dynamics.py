@@ -1,27 +1,29 @@
 """Taxi dynamics and the paper's over-approximated successor box of a cell.
 
-The aircraft taxis at v = 5 m/s with wheelbase L = 5 m. One control step lasts 1 s: the steering angle φ (degrees)
-is held for 20 Euler substeps of dt = 0.05 s, each
+The aircraft taxis at v = 5 m/s with wheelbase L = 5 m. One control step lasts 1 s: the steering angle φ
+(degrees) is held for 20 Euler substeps of dt = 0.05 s, each
 
-    p ← p + v·dt·sin θ,        θ ← θ + rad2deg((v/L)·dt·tan φ)        (θ, φ in degrees; p in metres),
+    p ← p + v·dt·sin θ,    θ ← θ + rad2deg((v/L)·dt·tan φ)    (θ, φ in degrees; p in metres),
 
 both right-hand sides evaluated at the old state (as the paper's ``next_state``).
 
-Why the corner rule is sound. Write one substep as (p, θ) ↦ (p + a·sin θ, θ + b(φ)) with a = v·dt > 0 and
-b(φ) = rad2deg((v/L)·dt·tan φ). While |φ| < 90°, b is increasing in φ. The heading after k substeps is
-θ_k = θ_0 + Σ_{j<k} b(φ_j): increasing in θ_0 and in every φ_j, and independent of p. The crosstrack error is
-p_k = p_0 + a·Σ_{j<k} sin θ_j: increasing in p_0 and, while every θ_j stays in (−90°, 90°) where sin is
-increasing, increasing in θ_0 and every φ_j. Hence for any start (p_0, θ_0) in a cell [p_min, p_max] × [θ_min, θ_max]
-and any steering sequence φ_j ∈ [φ_min, φ_max] (held, or even changing between substeps) the state after 20
-substeps lies between the trajectory of the lower corner under φ_min and that of the upper corner under φ_max —
-*provided* the two corner trajectories keep |θ| < 90° (every heading lies between them, by the same monotonicity)
-and |φ_min|, |φ_max| < 90°. `successor_boxes` checks exactly these conditions and refuses otherwise.
+Why the corner rule is sound. Write one substep as (p, θ) ↦ (p + a·sin θ, θ + b(φ)) with a = v·dt > 0 and b(φ)
+= rad2deg((v/L)·dt·tan φ). While |φ| < 90°, b is increasing in φ. The heading after k substeps is θ_k = θ_0 +
+Σ_{j<k} b(φ_j): increasing in θ_0 and in every φ_j, and independent of p. The crosstrack error is p_k = p_0 +
+a·Σ_{j<k} sin θ_j: increasing in p_0 and, while every θ_j stays in (−90°, 90°) where sin is increasing,
+increasing in θ_0 and every φ_j. Hence for any start (p_0, θ_0) in a cell [p_min, p_max] × [θ_min, θ_max] and
+any steering sequence φ_j ∈ [φ_min, φ_max] (held, or even changing between substeps) the state after 20
+substeps lies between the trajectory of the lower corner under φ_min and that of the upper corner under φ_max
+— *provided* the two corner trajectories keep |θ| < 90° (every heading lies between them, by the same
+monotonicity) and |φ_min|, |φ_max| < 90°. `successor_boxes` checks exactly these conditions and refuses
+otherwise.
 
-In float64 the same holds for the computed maps: rounding to nearest is monotone, so each floating-point operation
-(+, × by a positive constant, deg2rad, rad2deg) preserves order, and so do sin and tan as implemented (faithfully
-rounded, monotone in practice on these ranges); a state simulated with `control_step` therefore lands inside the
-box computed by the same operations. Against exact real arithmetic the corners may be off by a few tens of ulps
-(~1e-14 m or degrees); ``margin`` widens the box outward by that much or more if wanted (0 reproduces the paper).
+In float64 the same holds for the computed maps: rounding to nearest is monotone, so each floating-point
+operation (+, × by a positive constant, deg2rad, rad2deg) preserves order, and so do sin and tan as
+implemented (faithfully rounded, monotone in practice on these ranges); a state simulated with `control_step`
+therefore lands inside the box computed by the same operations. Against exact real arithmetic the corners may
+be off by a few tens of ulps (~1e-14 m or degrees); ``margin`` widens the box outward by that much or more if
+wanted (0 reproduces the paper).
 """
 
 from __future__ import annotations
@@ -42,14 +44,14 @@ SUBSTEPS = 20
 
 
 def substep(p: Array, theta: Array, phi: Array) -> tuple[Array, Array]:
-    """One Euler substep of dt = 0.05 s: p in m, θ and φ in degrees (broadcast together); returns (p, θ)."""
+    """One Euler substep of dt = 0.05 s: p in m, θ and φ in degrees (broadcast); returns (p, θ)."""
     p_next = p + SPEED * DT * np.sin(np.deg2rad(theta))
     theta_next = theta + np.rad2deg(SPEED / WHEELBASE * DT * np.tan(np.deg2rad(phi)))
     return p_next, theta_next
 
 
 def control_step(p: Array, theta: Array, phi: Array) -> tuple[Array, Array]:
-    """One control step (1 s = 20 substeps) with steering φ (degrees) held; returns (p m, θ deg) after it."""
+    """One control step (1 s = 20 substeps) with steering φ (degrees) held; returns (p m, θ deg)."""
     for _ in range(SUBSTEPS):
         p, theta = substep(p, theta, phi)
     return p, theta
@@ -69,8 +71,8 @@ def successor_boxes(
         next_lower, next_upper: (C, 2) boxes containing every state one control step later (module docstring).
 
     Raises:
-        ProblemError: some known cell has |φ| ≥ 90° or a corner heading leaves (−90°, 90°) during the step, where
-            the corner rule would not be sound.
+        ProblemError: some known cell has |φ| ≥ 90° or a corner heading leaves (−90°, 90°) during the step,
+            where the corner rule would not be sound.
     """
     known = np.isfinite(phi_min) & np.isfinite(phi_max)
     next_lower = np.full(lower.shape, np.nan)
@@ -81,8 +83,8 @@ def successor_boxes(
         k = idx[np.flatnonzero(bad_phi)[0]]
         raise ProblemError(
             f"{int(bad_phi.sum())} cell(s) have steering bounds outside (-90°, 90°), e.g. the cell "
-            f"{_cell(lower[k], upper[k])} with φ ∈ [{phi_min[k]:g}, {phi_max[k]:g}]°: the successor box rule needs "
-            "tan φ increasing"
+            f"{_cell(lower[k], upper[k])} with φ ∈ [{phi_min[k]:g}, {phi_max[k]:g}]°: "
+            "the successor box rule needs tan φ increasing"
         )
     p_lo, t_lo = lower[idx, 0], lower[idx, 1]
     p_hi, t_hi = upper[idx, 0], upper[idx, 1]
@@ -96,9 +98,9 @@ def successor_boxes(
     if bad_theta.any():
         k = idx[np.flatnonzero(bad_theta)[0]]
         raise ProblemError(
-            f"{int(bad_theta.sum())} cell(s) reach headings |θ| ≥ 90° within one control step, e.g. the cell "
-            f"{_cell(lower[k], upper[k])} with φ ∈ [{phi_min[k]:g}, {phi_max[k]:g}]°: the successor box rule needs "
-            "sin θ increasing along the way",
+            f"{int(bad_theta.sum())} cell(s) reach headings |θ| ≥ 90° within one control step, "
+            f"e.g. the cell {_cell(lower[k], upper[k])} with φ ∈ [{phi_min[k]:g}, {phi_max[k]:g}]°: "
+            "the successor box rule needs sin θ increasing along the way",
             hint="restrict the grid's θ range or tighten the control bounds",
         )
     next_lower[idx, 0], next_lower[idx, 1] = p_lo - margin, t_lo - margin

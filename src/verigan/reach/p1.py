@@ -1,15 +1,15 @@
 """Property 1 (never leave the runway): the cells from which no failure is reachable.
 
-The paper assigns F = 1 to failure cells (p_min < −10 or p_max > 10) and F(c) = max over successors c' of F(c')
-elsewhere, iterated to a fixed point from F = 0. That least fixed point is reverse reachability: F(c) = 1 exactly
-when some path in the successor graph leads from c to a failure cell. It is computed here as one breadth-first
-search over the reversed edges from all failing cells at once (linear in the number of edges), not by value
-iteration sweeps. Beyond the paper, cells without control bounds, and cells whose successor box leaves the grid in
-p (or in θ with ``grid_exit="fail"``), also fail: conservative, and identical to the paper wherever its rules apply
-(see `verigan.reach.successors`).
+The paper assigns F = 1 to failure cells (p_min < −10 or p_max > 10) and F(c) = max over successors c' of
+F(c') elsewhere, iterated to a fixed point from F = 0. That least fixed point is reverse reachability: F(c) =
+1 exactly when some path in the successor graph leads from c to a failure cell. It is computed here as one
+breadth-first search over the reversed edges from all failing cells at once (linear in the number of edges),
+not by value iteration sweeps. Beyond the paper, cells without control bounds, and cells whose successor box
+leaves the grid in p (or in θ with ``grid_exit="fail"``), also fail: conservative, and identical to the paper
+wherever its rules apply (see `verigan.reach.successors`).
 
-A safe cell (F = 0) is certified: every trajectory from it, under any steering within the bounds of the cells it
-visits, stays on the runway forever. F = 1 means inconclusive, not unsafe.
+A safe cell (F = 0) is certified: every trajectory from it, under any steering within the bounds of the cells
+it visits, stays on the runway forever. F = 1 means inconclusive, not unsafe.
 """
 
 from __future__ import annotations

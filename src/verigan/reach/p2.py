@@ -1,15 +1,16 @@
 """Property 2 (converge towards the centreline): forward reachable sets from an initial region.
 
-As in the paper, R_0 is the set of cells touching the initial region (closed boxes, the same overlap rule as for
-successors) and R_{t+1} is the union of the successor cells of R_t: *not* accumulated, so R_{t+1} need not contain
-R_t and the sets can shrink towards the centreline. The iteration stops at the first t with R_{t+1} = R_t (a fixed
-point: every later set equals it) or after ``max_steps`` steps. Like the paper's ``forward_reach``, the returned
-sequence ends with the repeated set, so it holds R_0 … R_{t+1} with R_{t+1} = R_t when it converged at step t.
+As in the paper, R_0 is the set of cells touching the initial region (closed boxes, the same overlap rule as
+for successors) and R_{t+1} is the union of the successor cells of R_t: *not* accumulated, so R_{t+1} need not
+contain R_t and the sets can shrink towards the centreline. The iteration stops at the first t with R_{t+1} =
+R_t (a fixed point: every later set equals it) or after ``max_steps`` steps. Like the paper's
+``forward_reach``, the returned sequence ends with the repeated set, so it holds R_0 … R_{t+1} with R_{t+1} =
+R_t when it converged at step t.
 
-Every simulated trajectory from R_0 with steering within the bounds lies in R_t at step t (for the overlap rule
-touches every cell containing a point of the successor box). With ``grid_exit="fail"`` boxes are not clamped to the
-grid; a step whose set has a successor box leaving the grid is flagged in ``left_grid`` (the sets are then
-incomplete). A cell without control bounds may go anywhere: its successors are all cells.
+Every simulated trajectory from R_0 with steering within the bounds lies in R_t at step t (for the overlap
+rule touches every cell containing a point of the successor box). With ``grid_exit="fail"`` boxes are not
+clamped to the grid; a step whose set has a successor box leaving the grid is flagged in ``left_grid`` (the
+sets are then incomplete). A cell without control bounds may go anywhere: its successors are all cells.
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ class P2Result:
 def initial_set(partition: Partition, lower: Array, upper: Array, *, grid_exit: str = "clamp") -> BoolArray:
     """(C,) cells touching the initial region [lower, upper] ((2,) each: p m, θ deg), closed.
 
-    With "clamp" a region beyond the grid touches the edge cells, as in the paper; with "fail" a region reaching past
-    the grid is refused (its states could not be followed).
+    With "clamp" a region beyond the grid touches the edge cells, as in the paper; with "fail" a region
+    reaching past the grid is refused (its states could not be followed).
     """
     if grid_exit not in GRID_EXITS:
         raise ProblemError(f"grid_exit {grid_exit!r}: expected one of {', '.join(GRID_EXITS)}")
@@ -56,8 +57,9 @@ def initial_set(partition: Partition, lower: Array, upper: Array, *, grid_exit: 
     dom_lo, dom_hi = partition.grid.domain
     if grid_exit == "fail" and ((lower < dom_lo) | (upper > dom_hi)).any():
         raise ProblemError(
-            f"initial region p ∈ [{lower[0]:g}, {upper[0]:g}] m, θ ∈ [{lower[1]:g}, {upper[1]:g}]° reaches past the "
-            f"grid p ∈ [{dom_lo[0]:g}, {dom_hi[0]:g}] m, θ ∈ [{dom_lo[1]:g}, {dom_hi[1]:g}]°",
+            f"initial region p ∈ [{lower[0]:g}, {upper[0]:g}] m, θ ∈ [{lower[1]:g}, {upper[1]:g}]° "
+            f"reaches past the grid p ∈ [{dom_lo[0]:g}, {dom_hi[0]:g}] m, "
+            f"θ ∈ [{dom_lo[1]:g}, {dom_hi[1]:g}]°",
             hint="shrink the initial region, or use --grid-exit clamp to clamp it as the paper does",
         )
     lo_ok = partition.lower <= upper
@@ -69,7 +71,7 @@ def initial_set(partition: Partition, lower: Array, upper: Array, *, grid_exit: 
 
 
 def solve(graph: SuccessorGraph, initial: BoolArray, *, max_steps: int = 50) -> P2Result:
-    """Iterate R_{t+1} = successors(R_t) from R_0 = ``initial`` ((C,) bool) until a fixed point or ``max_steps``."""
+    """Iterate R_{t+1} = successors(R_t) from R_0 = ``initial`` ((C,) bool) to a fixed point or max_steps."""
     if max_steps < 0:
         raise ProblemError(f"max_steps {max_steps}: must be ≥ 0")
     adjacency_t = graph.matrix().T.tocsr()

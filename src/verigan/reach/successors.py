@@ -1,16 +1,17 @@
 """The successor graph: which cells a cell's successor box touches.
 
-A cell c' is a successor of c when c' touches c's successor box, boundaries closed (an edge exactly on a box end
-touches both neighbouring cells), as the paper's kd-tree search (``get_overlapping_nodes``) decides it. Off the grid
-the paper clamps: a box reaching past the grid's outer edge touches the edge cells, so a cell's outer edges count as
-extending to infinity (`GRID_EXITS` "clamp"). The conservative alternative "fail" uses plain closed overlap and counts
-a box leaving the grid in θ as a failure (P1) or an escape (P2). A box leaving the grid in p is a failure in P1 in
-either mode: under clamping it touches the edge cells, which are off the runway whenever the grid extends past
-|p| = 10 (as the paper's p ∈ [−11, 11] does), so that is the paper's answer there, and the sound one elsewhere.
+A cell c' is a successor of c when c' touches c's successor box, boundaries closed (an edge exactly on a box
+end touches both neighbouring cells), as the paper's kd-tree search (``get_overlapping_nodes``) decides it.
+Off the grid the paper clamps: a box reaching past the grid's outer edge touches the edge cells, so a cell's
+outer edges count as extending to infinity (`GRID_EXITS` "clamp"). The conservative alternative "fail" uses
+plain closed overlap and counts a box leaving the grid in θ as a failure (P1) or an escape (P2). A box leaving
+the grid in p is a failure in P1 in either mode: under clamping it touches the edge cells, which are off the
+runway whenever the grid extends past |p| = 10 (as the paper's p ∈ [−11, 11] does), so that is the paper's
+answer there, and the sound one elsewhere.
 
-Candidates are found on the base grid (`Grid.index_ranges`) and tested exactly against the partition's cells, so
-refined partitions with cells of different sizes are handled by the same code; on an unrefined partition the test
-reduces to the grid ranges.
+Candidates are found on the base grid (`Grid.index_ranges`) and tested exactly against the partition's cells,
+so refined partitions with cells of different sizes are handled by the same code; on an unrefined partition
+the test reduces to the grid ranges.
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ def successor_graph(
 
     Arguments:
         partition: the C cells (and their base grid).
-        next_lower, next_upper: (C, 2) successor boxes (`dynamics.successor_boxes`), NaN rows for unknown cells.
+        next_lower, next_upper: (C, 2) successor boxes (`dynamics.successor_boxes`), NaN rows for unknown
+            cells.
         grid_exit: "clamp" (the paper) or "fail" (module docstring).
 
     Returns:
