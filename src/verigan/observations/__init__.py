@@ -1,0 +1,1 @@
+"""Observations: the runway renderer, TinyTaxiNet's preprocessing and the dataset readers/writers."""
