@@ -236,3 +236,12 @@ def test_convert_refuses_unknown_format_and_bad_inputs_array(rng, tmp_path, caps
         ],
         "x.npy: shape (4, 5)",
     )
+
+
+def test_convert_infinite_domain_to_nnet(rng, tmp_path, capsys):
+    net = random_network(rng, [3, 4, 2]).with_domain([-1.0, -np.inf, 0.0], [np.inf, 2.0, 1.0])
+    save_onnx(net, tmp_path / "d.onnx", dtype="float64")
+    assert main(["net", "convert", str(tmp_path / "d.onnx"), str(tmp_path / "d.nnet")]) == 0
+    back = load_nnet(tmp_path / "d.nnet")
+    x = rng.normal(0, 3, size=(100, 3))
+    np.testing.assert_array_equal(back.evaluate(x), net.evaluate(x))

@@ -13,14 +13,14 @@ def _clip_eval(x, p, q, r, t):
 
 def test_clip_layer_is_exact_in_every_regime(rng):
     big = np.finfo(np.float64).max
-    lower = np.array([0.0, -np.inf, -1.0, -np.inf, -big, -big, -3e6])
-    upper = np.array([1.0, 2.0, np.inf, np.inf, big, 0.5, 3e6])
+    lower = np.array([0.0, -np.inf, -1.0, -np.inf, -big, -big, -3e6, -3e6])
+    upper = np.array([1.0, 2.0, np.inf, np.inf, big, 0.5, 3e6, np.inf])
     p, q, r, t = clip_layer(lower, upper)
-    assert p.shape[0] == 2 + 1 + 1 + 2 + 4 + 4 + 4
-    x = rng.normal(0, 5, size=(1000, 7))
-    x[:10] = np.array([0.0, 2.0, -1.0, 0.0, 0.0, 0.5, 3e6])  # on the bounds
+    assert p.shape[0] == 2 + 1 + 1 + 2 + 2 + 1 + 4 + 3  # ±float64 max counts as no bound
+    x = rng.normal(0, 5, size=(1000, 8))
+    x[:10] = np.array([0.0, 2.0, -1.0, 0.0, 0.0, 0.5, 3e6, -3e6])  # on the bounds
     np.testing.assert_allclose(_clip_eval(x, p, q, r, t), np.clip(x, lower, upper), rtol=0, atol=1e-14)
-    far = rng.normal(0, 1e7, size=(1000, 7))
+    far = rng.normal(0, 1e7, size=(1000, 8))
     np.testing.assert_allclose(_clip_eval(far, p, q, r, t), np.clip(far, lower, upper), rtol=1e-15, atol=1e-8)
 
 

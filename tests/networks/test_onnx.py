@@ -324,3 +324,27 @@ def test_onnx_model_is_valid_and_named(rng, tmp_path):
     onnx.checker.check_model(model, full_check=True)
     ops = [n.op_type for n in model.graph.node]
     assert ops == ["Max", "Min", "Sub", "Div", "Gemm", "Relu", "Gemm", "Relu", "Gemm", "Mul", "Add"]
+
+
+def test_nnet_no_domain_sentinel_exports_to_float32(rng, tmp_path):
+    big = np.finfo(np.float64).max
+    net = random_network(rng, [3, 4, 2]).with_domain([-big, -1.0, -big], [big, 1.0, big])
+    save_onnx(net, tmp_path / "f64.onnx", dtype="float64")
+    _same_network(net, load_onnx(tmp_path / "f64.onnx"))
+    save_onnx(net, tmp_path / "f32.onnx")  # ±float64 max clips no float32: written as no bound
+    back = load_onnx(tmp_path / "f32.onnx")
+    np.testing.assert_array_equal(back.domain[0], [-np.inf, -1.0, -np.inf])
+    x = rng.normal(0, 3, size=(100, 3))
+    np.testing.assert_allclose(
+        _run(tmp_path / "f32.onnx", x, np.float32), back.evaluate(x, np.float32), atol=1e-6
+    )
+    np.testing.assert_allclose(back.evaluate(x), net.evaluate(x), rtol=0, atol=1e-6)
+    save_onnx(random_network(rng, [3, 2]).with_domain([-np.inf] * 3, [np.inf] * 3), tmp_path / "none.onnx")
+    assert load_onnx(tmp_path / "none.onnx").domain is None
+
+
+def test_identity_of_a_constant_is_a_constant(rng, tmp_path):
+    w = rng.normal(size=(2, 3))
+    nodes = [_node("Identity", ["w"], "w_shared"), _node("Gemm", ["x", "w_shared"], "y", transB=1)]
+    net = load_onnx(_save(_model(nodes, dict(w=w), ["N", 3], ["N", 2]), tmp_path / "i.onnx"))
+    np.testing.assert_array_equal(net.weights[0], w)

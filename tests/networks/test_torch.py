@@ -118,3 +118,9 @@ def test_load_pt_refuses_unsafe_or_foreign_content(tmp_path):
         load_pt(tmp_path / "junk.pt")
     with pytest.raises(InputError, match="absent.pt: no such file"):
         load_pt(tmp_path / "absent.pt")
+
+
+def test_no_clip_layer_for_the_nnet_no_domain_sentinel(rng):
+    big = np.finfo(np.float64).max
+    net = random_network(rng, [3, 4, 2]).with_domain([-big] * 3, [big] * 3)
+    assert len(to_torch(net)) == 3

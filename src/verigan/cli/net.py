@@ -79,6 +79,9 @@ def save_network(net, path: Path, dtype: str = "float64") -> None:
     if suffix == ".nnet":
         from verigan.networks.nnet import save_nnet
 
+        if net.domain is not None:  # NNet has no infinite bounds; ±float64 max clips no finite input
+            big = np.finfo(np.float64).max
+            net = net.with_domain(np.maximum(net.domain[0], -big), np.minimum(net.domain[1], big))
         save_nnet(net, path)
     elif suffix == ".onnx":
         from verigan.networks.onnx import save_onnx

@@ -31,14 +31,14 @@ def clip_layer(lower, upper) -> tuple[Array, Array, Array, Array]:
     Returns:
         ``P`` ``(m, n)``, ``q`` ``(m,)``, ``R`` ``(n, m)``, ``t`` ``(n,)`` with ``m <= 4n``. Per input:
         both bounds finite: ``lo + relu(x - lo) - relu(x - hi)`` (2 units); only ``hi``:
-        ``hi - relu(hi - x)``; only ``lo``: ``lo + relu(x - lo)`` (1 unit); neither: ``relu(x) - relu(-x)``
-        (2 units). A bound beyond
-        ±`CLIP_PASSTHROUGH_ABOVE` (e.g. the NNet writer's ±1.8e308 "no domain") would swamp ``x`` in
-        ``x - lo``, so such inputs pass ``x`` through as ``relu(x) - relu(-x)`` and add ``relu(lo - x)`` /
-        ``-relu(x - hi)`` for their finite bounds (up to 4 units), which is exact and loses no precision.
+        ``hi - relu(hi - x)``; only ``lo``: ``lo + relu(x - lo)`` (1 unit); neither:
+        ``relu(x) - relu(-x)`` (2 units). A bound beyond ±`CLIP_PASSTHROUGH_ABOVE` would swamp ``x`` in
+        ``x - lo``, so such inputs pass ``x`` through as ``relu(x) - relu(-x)`` and add ``relu(lo - x)``
+        and ``-relu(x - hi)`` for their finite bounds (up to 4 units): exact, and no precision lost.
+        Bounds at ±float64 max (what `save_nnet` writes for "no domain") count as infinite: no finite
+        float64 lies beyond them, so clipping there is the identity.
     """
-    lower = np.asarray(lower, dtype=np.float64).reshape(-1)
-    upper = np.asarray(upper, dtype=np.float64).reshape(-1)
+    lower, upper = _no_sentinels(lower, upper)
     n = lower.size
     rows_p, rows_q, cols_r = [], [], []  # unit j: relu(P_j x + q_j), contributing R[:, j]
     t = np.zeros(n)
@@ -73,6 +73,26 @@ def clip_layer(lower, upper) -> tuple[Array, Array, Array, Array]:
             if np.isfinite(hi):
                 unit(i, 1.0, -hi, -1.0)  # - relu(x - hi)
     return np.array(rows_p), np.array(rows_q), np.array(cols_r).T, t
+
+
+def _no_sentinels(lower, upper) -> tuple[Array, Array]:
+    """Bounds at ±float64 max (the NNet "no domain" value) as ±inf: clipping there is the identity."""
+    big = np.finfo(np.float64).max
+    lower = np.asarray(lower, dtype=np.float64).reshape(-1).copy()
+    upper = np.asarray(upper, dtype=np.float64).reshape(-1).copy()
+    lower[lower <= -big] = -np.inf
+    upper[upper >= big] = np.inf
+    return lower, upper
+
+
+def clipping_domain(network: Network) -> tuple[Array, Array] | None:
+    """The network's domain if it clips any finite float64 input, else None (no clip layer needed)."""
+    if network.domain is None:
+        return None
+    lower, upper = _no_sentinels(*network.domain)
+    if not (np.isfinite(lower).any() or np.isfinite(upper).any()):
+        return None
+    return lower, upper
 
 
 def _diag_affine(scale, shift, n: int, what: str) -> tuple[Array, Array]:
@@ -136,11 +156,12 @@ def compose(
     cw, cb = c.weights[0], c.biases[0]
     weights = list(generator.weights[:-1])
     biases = list(generator.biases[:-1])
-    if controller.domain is None:
+    domain = clipping_domain(controller)
+    if domain is None:
         weights.append(cw @ gw)
         biases.append(cw @ gb + cb)
     else:
-        p, q, r, t = clip_layer(*controller.domain)
+        p, q, r, t = clip_layer(*domain)
         weights += [p @ gw, cw @ r]
         biases += [p @ gb + q, cw @ t + cb]
     weights += list(c.weights[1:])

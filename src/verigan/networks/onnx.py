@@ -119,6 +119,9 @@ class _Reader:
             if node.op_type == "Constant":
                 self._constant_node(node)
                 continue
+            if node.op_type == "Identity" and node.input and node.input[0] in self.constants:
+                self.constants[node.output[0]] = self.constants[node.input[0]]  # PyTorch's shared weights
+                continue
             if node.domain not in ("", "ai.onnx"):
                 raise self.error(f"unsupported op {node.domain}.{node.op_type} ({where})")
             data = [name for name in node.input if name and name not in self.constants]
@@ -504,7 +507,7 @@ def _to_network(items: list, n_in: int, n_out: int, error) -> Network:
             pending_before.append(item)
         else:
             layers[-1] = _fold_after(layers[-1], item)
-    domain = (lower, upper) if has_domain else None
+    domain = (lower, upper) if has_domain and np.isfinite(np.concatenate([lower, upper])).any() else None
     try:
         return Network(
             tuple(layer.weight for layer in layers),
@@ -595,8 +598,13 @@ def save_onnx(network: Network, path, *, dtype: str = "float32") -> None:
         nodes.append(helper.make_node(op, [current, *operands], [out], name=name, **attrs))
         current = out
 
-    if network.domain is not None:
-        lo, hi = network.domain
+    lo, hi = (None, None) if network.domain is None else network.domain
+    if (
+        lo is not None and dtype == "float32"
+    ):  # no finite float32 lies beyond these: clipping there is the identity
+        big = float(np.finfo(np.float32).max)
+        lo, hi = np.where(lo < -big, -np.inf, lo), np.where(hi > big, np.inf, hi)
+    if lo is not None and np.isfinite(np.concatenate([lo, hi])).any():
         if np.all(lo == lo[0]) and np.all(hi == hi[0]):
             lo_name = const("domain_lower", lo[0], "domain") if np.isfinite(lo[0]) else ""
             hi_name = const("domain_upper", hi[0], "domain") if np.isfinite(hi[0]) else ""

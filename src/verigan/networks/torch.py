@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.networks.compose import clip_layer
+from verigan.networks.compose import clip_layer, clipping_domain
 from verigan.networks.network import Network
 
 DTYPES = ("float32", "float64")
@@ -54,8 +54,9 @@ def to_torch(network: Network, *, dtype: str = "float64", clip_domain: bool = Tr
     tdtype = _torch_dtype(dtype)
     fused = network.fused()
     weights, biases = list(fused.weights), list(fused.biases)
-    if network.domain is not None and clip_domain:
-        p, q, r, t = clip_layer(*network.domain)
+    domain = clipping_domain(network)
+    if domain is not None and clip_domain:
+        p, q, r, t = clip_layer(*domain)
         weights[0], biases[0] = weights[0] @ r, weights[0] @ t + biases[0]
         weights.insert(0, p)
         biases.insert(0, q)
