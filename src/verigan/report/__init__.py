@@ -1,0 +1,1 @@
+"""Figures and reports: they read results (safe maps, reachable sets, recall curves) and compute nothing."""

@@ -1,0 +1,143 @@
+"""``verigan reach``: results file, figures, headline numbers, and one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.reach._tables import grid, linear_table, write_bounds
+from verigan.cli.main import main
+from verigan.reach import p1, p2
+from verigan.reach.successors import from_table
+
+
+@pytest.fixture
+def bounds(tmp_path):
+    g = grid(p=(-11, 11, 32), theta=(-30, 30, 32))
+    t = linear_table(g, widen=1.0)
+    return write_bounds(tmp_path / "bounds.npz", g, t.phi_min.reshape(g.shape), t.phi_max.reshape(g.shape)), t
+
+
+def test_reach_writes_results_and_figures(tmp_path, bounds, capsys):
+    path, table = bounds
+    out = tmp_path / "res" / "reach.npz"
+    code = main(
+        [
+            "reach",
+            "--bounds",
+            str(path),
+            "--init-p",
+            "-5",
+            "5",
+            "--init-theta",
+            "-10",
+            "10",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    with np.load(out) as d:
+        safe, reach, step = d["safe"], d["reach"], int(d["converged_step"])
+        assert str(d["grid_exit"]) == "clamp" and d["init_p"].tolist() == [-5.0, 5.0]
+    graph = from_table(table)
+    r1 = p1.solve(graph, table.partition.off_runway())
+    r2 = p2.solve(graph, p2.initial_set(table.partition, [-5.0, -10.0], [5.0, 10.0]), max_steps=50)
+    np.testing.assert_array_equal(safe, r1.safe.reshape(32, 32))
+    np.testing.assert_array_equal(reach, r2.reach.reshape(-1, 32, 32))
+    assert step == r2.converged_step >= 0 and reach.shape[0] == step + 2
+    on = ~r1.off_runway
+    assert f"{int(r1.safe.sum())} of {int(on.sum())} on-runway cells certified safe" in text
+    assert f"converged at step {step}" in text
+    for name in ("safe", "p2"):
+        for ext in ("png", "pdf"):
+            assert (out.parent / f"reach_{name}.{ext}").stat().st_size > 1000
+
+
+def test_reach_grid_exit_and_max_steps(tmp_path, bounds, capsys):
+    path, _ = bounds
+    out = tmp_path / "r.npz"
+    assert (
+        main(
+            [
+                "reach",
+                "--bounds",
+                str(path),
+                "--out",
+                str(out),
+                "--grid-exit",
+                "fail",
+                "--max-steps",
+                "2",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
+    with np.load(out) as d:
+        assert str(d["grid_exit"]) == "fail" and d["reach"].shape[0] == 3 and int(d["converged_step"]) == -1
+    assert "not converged within 2 steps" in capsys.readouterr().out
+    assert not (tmp_path / "r_safe.png").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (dict(phi_min=None), "missing key(s) phi_min"),
+        (dict(phi_min=np.zeros((3, 3))), "phi_min has shape (3, 3), expected (4, 4)"),
+        (dict(p_edges=np.array([-11.0, -5.0, -6.0, 5.0, 11.0])), "p_edges is not strictly increasing"),
+        (dict(phi_min=np.full((4, 4), 2.0)), "phi_min > phi_max in cell [0, 0]"),
+    ],
+)
+def test_reach_bad_bounds_file(tmp_path, capsys, extra, message):
+    g = grid(p=(-11, 11, 4), theta=(-30, 30, 4))
+    path = write_bounds(tmp_path / "b.npz", g, -1.0, 1.0, **extra)
+    assert main(["reach", "--bounds", str(path), "--out", str(tmp_path / "r.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("verigan: error: ") and str(path) in err and message in err
+    assert len(err.strip().splitlines()) <= 2 and not (tmp_path / "r.npz").exists()
+
+
+def test_reach_refusals(tmp_path, bounds, capsys):
+    path, _ = bounds
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"garbage")
+    cases = [
+        (
+            ["--bounds", str(tmp_path / "none.npz"), "--out", str(tmp_path / "r.npz")],
+            "none.npz: no such file",
+        ),
+        (["--bounds", str(corrupt), "--out", str(tmp_path / "r.npz")], "not a readable .npz"),
+        (["--bounds", str(path), "--out", str(tmp_path / "r.txt")], "expected a .npz path"),
+        (["--bounds", str(path), "--out", str(path)], "would overwrite --bounds"),
+        (
+            ["--bounds", str(path), "--out", str(tmp_path / "r.npz"), "--refine", "1"],
+            "--refine needs --network",
+        ),
+        (
+            [
+                "--bounds",
+                str(path),
+                "--out",
+                str(tmp_path / "r.npz"),
+                "--grid-exit",
+                "fail",
+                "--init-p",
+                "-12",
+                "0",
+            ],
+            "reaches past the grid",
+        ),
+    ]
+    for args, message in cases:
+        assert main(["reach", *args]) == 2, args
+        assert message in capsys.readouterr().err, args
+
+
+def test_reach_refuses_headings_past_ninety_degrees(tmp_path, capsys):
+    g = grid(p=(-11, 11, 4), theta=(-80, 80, 4))
+    path = write_bounds(tmp_path / "b.npz", g, -1.0, 30.0)
+    assert main(["reach", "--bounds", str(path), "--out", str(tmp_path / "r.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "reach headings |θ| ≥ 90°" in err and "hint:" in err
