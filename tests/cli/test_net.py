@@ -245,3 +245,11 @@ def test_convert_infinite_domain_to_nnet(rng, tmp_path, capsys):
     back = load_nnet(tmp_path / "d.nnet")
     x = rng.normal(0, 3, size=(100, 3))
     np.testing.assert_array_equal(back.evaluate(x), net.evaluate(x))
+
+
+def test_compose_notes_the_flux_convention_with_its_own_option_names(tmp_path, capsys):
+    args = ["net", "compose", "--generator", str(published("supervised_mlp.nnet"))]
+    args += ["--controller", str(published("TinyTaxiNet.nnet")), "--out", str(tmp_path / "o.nnet")]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "--generator-normalization ignore --generator-input-scale 1 1 6.366468343804353" in err

@@ -124,3 +124,25 @@ def test_no_clip_layer_for_the_nnet_no_domain_sentinel(rng):
     big = np.finfo(np.float64).max
     net = random_network(rng, [3, 4, 2]).with_domain([-big] * 3, [big] * 3)
     assert len(to_torch(net)) == 3
+
+
+def test_torch_stays_in_networks_torch():
+    import ast
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import verigan.networks
+
+    for path in Path(verigan.networks.__file__).parent.glob("*.py"):
+        if path.name == "torch.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            names += [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+            assert not any(n == "torch" or n.startswith("torch.") for n in names), (
+                f"{path.name} imports torch"
+            )
+    code = "import sys, verigan.networks; print('torch' in sys.modules, 'onnx' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"]

@@ -190,8 +190,8 @@ def compose(
 
     if out.suffix.lower() not in FORMATS:
         raise InputError(f"{out}: unknown network format {out.suffix!r} (expected .nnet, .onnx or .pt)")
-    g = load_network(generator, generator_normalization, generator_input_scale)
-    c = load_network(controller, controller_normalization, None)
+    g = _load_part(generator, "generator", generator_normalization, generator_input_scale)
+    c = _load_part(controller, "controller", controller_normalization, None)
     net = compose_networks(
         g,
         c,
@@ -202,6 +202,24 @@ def compose(
     )
     save_network(net, out, dtype)
     click.echo(f"wrote {out}  {' -> '.join(str(s) for s in net.layer_sizes)}")
+
+
+def _load_part(path: Path, role: str, normalization: str, input_scale):
+    """`load_network` for one part of a composition, with the Flux note naming this command's options."""
+    if path.suffix.lower() != ".nnet":
+        return load_network(path, normalization, input_scale)
+    from verigan.networks import nnet
+
+    if normalization == "apply" and any("Flux" in c for c in nnet.read_header_comments(path)):
+        scale = (
+            " --generator-input-scale 1 1 6.366468343804353 17.248858791583547" if role == "generator" else ""
+        )
+        click.echo(
+            f"note: {path} was written by the Flux converter; the paper read such files with "
+            f"--{role}-normalization ignore{scale}",
+            err=True,
+        )
+    return nnet.load_nnet(path, normalization=normalization, input_scale=input_scale)
 
 
 def read_npy(path: Path) -> np.ndarray:
