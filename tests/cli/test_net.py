@@ -195,6 +195,7 @@ def test_compose_mismatches(rng, tmp_path, capsys):
     save_nnet(random_network(rng, [4, 6, 3]), tmp_path / "g.nnet")
     save_onnx(random_network(rng, [5, 2]), tmp_path / "c.onnx")
     save_onnx(random_network(rng, [3, 2]), tmp_path / "c3.onnx")
+    save_onnx(random_network(rng, [3, 3]), tmp_path / "c33.onnx")
     base = ["net", "compose", "--generator", str(tmp_path / "g.nnet"), "--out", str(tmp_path / "o.nnet")]
     _check_error(
         capsys,
@@ -204,8 +205,8 @@ def test_compose_mismatches(rng, tmp_path, capsys):
     )
     _check_error(
         capsys,
-        [*base, "--controller", str(tmp_path / "c3.onnx"), "--coeffs", "1", "2", "3"],
-        "control law has 3",
+        [*base, "--controller", str(tmp_path / "c33.onnx"), "--coeffs", "1", "2"],
+        f"control law has 2 coefficients per output, but controller {tmp_path / 'c33.onnx'} has 3 outputs",
     )
     _check_error(
         capsys,

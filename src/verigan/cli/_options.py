@@ -31,7 +31,7 @@ def network_conventions(f):
     return f
 
 
-VARIADIC_OPTIONS = ("--input-scale", "--generator-input-scale", "--coeffs")
+VARIADIC_OPTIONS = ("--input-scale", "--generator-input-scale")
 """Options that take every following number (``--input-scale 1 1 6.4 17.2``); `join_variadic` packs them."""
 
 

@@ -128,10 +128,12 @@ def convert(source, target, dtype, nnet_normalization, input_scale):
 @click.option("--controller", required=True, type=click.Path(path_type=Path), help="Image controller.")
 @click.option(
     "--coeffs",
+    nargs=2,
+    type=float,
     default=None,
-    callback=_parse_numbers,
-    metavar="C1 ... Cm",
-    help="Control law: output c . controller(image), e.g. -0.74 -0.44 for the steering angle (degrees).",
+    metavar="C1 C2",
+    help="Control law: output C1·out1 + C2·out2 of a two-output controller, e.g. -0.74 -0.44 for the "
+    "steering angle φ (degrees), as in `verigan reach`. Without it: the controller's outputs.",
 )
 @click.option(
     "--image-scale", type=float, default=1.0, show_default=True, help="Controller sees scale*G+shift."
