@@ -141,3 +141,53 @@ def test_reach_refuses_headings_past_ninety_degrees(tmp_path, capsys):
     assert main(["reach", "--bounds", str(path), "--out", str(tmp_path / "r.npz")]) == 2
     err = capsys.readouterr().err
     assert "reach headings |θ| ≥ 90°" in err and "hint:" in err
+
+
+def test_reach_refine_with_a_stand_in_verifier(tmp_path, monkeypatch, capsys):
+    import sys
+    from types import ModuleType
+
+    from tests.reach._tables import affine_network, corner_bounds, verified_table
+    from verigan.networks.nnet import save_nnet
+    from verigan.report import reach_figures
+
+    fake = ModuleType("verigan.optimize")
+    fake.control_bounds = corner_bounds
+    monkeypatch.setitem(sys.modules, "verigan.optimize", fake)
+    g = grid(p=(-11, 11, 16), theta=(-30, 30, 16))
+    net = affine_network(latent_weight=2.0)
+    t = verified_table(g, net)
+    path = write_bounds(tmp_path / "b.npz", g, t.phi_min.reshape(g.shape), t.phi_max.reshape(g.shape))
+    two = net.then_affine(np.array([[1.0], [0.0]]))  # two outputs (φ, 0): with --coeffs 1 0 the same steering
+    save_nnet(two, tmp_path / "full.nnet")
+    out = tmp_path / "r.npz"
+    args = [
+        "reach",
+        "--bounds",
+        str(path),
+        "--out",
+        str(out),
+        "--refine",
+        "2",
+        "--network",
+        str(tmp_path / "full.nnet"),
+    ]
+    args += ["--nnet-normalization", "ignore", "--coeffs", "1", "0", "--no-figures"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    with np.load(out) as d:
+        shares = d["refine_safe_share"]
+        assert shares.shape == (3,) and shares[2] > shares[1] > shares[0]
+        assert d["refine_seconds"].shape == (2,) and d["refined_lower"].shape == (d["refine_cells"][-1], 2)
+        assert d["safe"].shape == (16, 16)  # the base-grid map is kept
+        np.testing.assert_array_equal(d["refine_verified"], np.diff(d["refine_cells"]) * 4 // 3)
+        fig = reach_figures.refined_safe_map(
+            d["refined_lower"], d["refined_upper"], d["refined_safe"], d["refined_off_runway"]
+        )
+        assert len(fig.axes[0].collections[0].get_paths()) == d["refined_lower"].shape[0]
+    assert "refine 1    split" in text and "points per second" in text
+    # a network with the wrong shape is refused
+    save_nnet(affine_network().then_affine(np.ones((3, 1))), tmp_path / "three.nnet")
+    args[args.index(str(tmp_path / "full.nnet"))] = str(tmp_path / "three.nnet")
+    assert main(args) == 2
+    assert "has 3 outputs, expected 2" in capsys.readouterr().err

@@ -46,3 +46,46 @@ def write_bounds(path, g: Grid, phi_min, phi_max, /, **extra):
     keys = {k: v for k, v in keys.items() if v is not None}
     np.savez(path, **keys)
     return path
+
+
+def affine_network(latent_weight=1.0):
+    """(z1, z2, p, θ) -> φ = −0.74 p − 0.44 θ + w·z1: a one-layer (affine) stand-in for the full network."""
+    from verigan.networks import Network
+
+    return Network((np.array([[latent_weight, 0.0, -0.74, -0.44]]),), (np.zeros(1),))
+
+
+def corner_bounds(
+    network, state_lower, state_upper, *, latent_bound=0.8, tol=1e-4, max_splits=1000, progress=None
+):
+    """Stand-in for `verigan.optimize.control_bounds`: min and max over the 16 corners of the 4-D box.
+
+    Exact for affine networks (the extremes of an affine function over a box lie at corners); records calls.
+    """
+    from types import SimpleNamespace
+
+    k = state_lower.shape[0]
+    corners = np.array(np.meshgrid(*[[0, 1]] * 4, indexing="ij")).reshape(4, -1).T
+    lo = np.concatenate([np.full((k, 2), -latent_bound), state_lower], axis=1)
+    hi = np.concatenate([np.full((k, 2), latent_bound), state_upper], axis=1)
+    x = lo[:, None, :] + corners[None] * (hi - lo)[:, None, :]
+    phi = network.evaluate(x.reshape(-1, 4)).reshape(k, -1)
+    corner_bounds.calls.append(k)
+    return SimpleNamespace(
+        phi_min=phi.min(axis=1),
+        phi_max=phi.max(axis=1),
+        gap_min=np.zeros(k),
+        gap_max=np.zeros(k),
+        converged=np.ones(k, dtype=bool),
+    )
+
+
+corner_bounds.calls = []
+
+
+def verified_table(g: Grid, network, latent_bound=0.8) -> ControlTable:
+    """A control table whose bounds come from `corner_bounds` on every grid cell."""
+    part = Partition.from_grid(g)
+    b = corner_bounds(network, part.lower, part.upper, latent_bound=latent_bound)
+    n = part.n_cells
+    return ControlTable(part, b.phi_min, b.phi_max, np.zeros(n), np.zeros(n), np.ones(n, dtype=bool))

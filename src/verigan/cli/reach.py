@@ -16,7 +16,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import network_conventions
+from verigan.cli._options import load_network, network_conventions
 
 PAPER_COEFFS = (-0.74, -0.44)
 
@@ -95,10 +95,10 @@ PAPER_COEFFS = (-0.74, -0.44)
 @click.option("--tol", type=click.FloatRange(min=0.0), default=1e-4, show_default=True)
 @click.option("--max-splits", type=click.IntRange(min=0), default=1000, show_default=True)
 @click.option(
-    "--refine-fraction",
-    type=click.FloatRange(0.0, 1.0),
-    default=0.25,
-    show_default=True,
+    "--refine-cells",
+    "max_cells",
+    type=click.IntRange(min=1),
+    default=None,
     help="Split at most this many cells per round, largest successor boxes first (default: all).",
 )
 @network_conventions
@@ -117,7 +117,7 @@ def cli(
     latent_bound,
     tol,
     max_splits,
-    refine_fraction,
+    max_cells,
     nnet_normalization,
     input_scale,
 ):
@@ -194,7 +194,7 @@ def cli(
                 latent_bound,
                 tol,
                 max_splits,
-                refine_fraction,
+                max_cells,
                 grid_exit,
                 margin,
                 nnet_normalization,
@@ -234,5 +234,76 @@ def _figures(out: Path, results: dict) -> None:
         click.echo(f"wrote {out.with_name(f'{out.stem}_{name}')}.png/.pdf")
 
 
-def _refine(*args):
-    raise InputError("--refine is not available yet")
+def _refine(
+    table,
+    r1,
+    rounds,
+    network_path,
+    coeffs,
+    latent_bound,
+    tol,
+    max_splits,
+    max_cells,
+    grid_exit,
+    margin,
+    nnet_normalization,
+    input_scale,
+) -> dict:
+    """``--refine N``: N rounds of `verigan.reach.refine.refine_round`, P1 after each; timings and shares."""
+    from verigan.reach import p1, refine, successors
+
+    net = load_network(network_path, nnet_normalization, input_scale)
+    if net.n_inputs != 4:
+        raise InputError(f"{network_path}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
+    if net.n_outputs == 2:
+        net = net.then_affine(np.array([coeffs]))
+    elif net.n_outputs != 1:
+        raise InputError(f"{network_path}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    safe = r1.safe
+    shares = [refine.safe_area_share(table.partition, safe)]
+    seconds, verified, cells = [], [], [table.partition.n_cells]
+    for k in range(1, rounds + 1):
+        start = time.perf_counter()
+        step = refine.refine_round(
+            table,
+            safe,
+            net,
+            latent_bound=latent_bound,
+            tol=tol,
+            max_splits=max_splits,
+            max_cells=max_cells,
+        )
+        elapsed = time.perf_counter() - start
+        if step.verified == 0:
+            click.echo(f"refine {k}    nothing left to refine")
+            break
+        table = step.table
+        graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
+        safe = p1.solve(graph, table.partition.off_runway()).safe
+        shares.append(refine.safe_area_share(table.partition, safe))
+        seconds.append(elapsed)
+        verified.append(step.verified)
+        cells.append(table.partition.n_cells)
+        gain = 100 * (shares[-1] - shares[-2])
+        click.echo(
+            f"refine {k}    split {step.split.size} cells, verified {step.verified} sub-cells "
+            f"in {elapsed:.1f} s; "
+            f"safe area {100 * shares[-2]:.2f}% -> {100 * shares[-1]:.2f}% of the runway "
+            f"(+{gain:.2f} points, {gain / max(elapsed, 1e-9):.3f} points per second)"
+        )
+    part = table.partition
+    return dict(
+        refined_lower=part.lower,
+        refined_upper=part.upper,
+        refined_base=part.base,
+        refined_phi_min=table.phi_min,
+        refined_phi_max=table.phi_max,
+        refined_safe=safe,
+        refined_off_runway=part.off_runway(),
+        refine_safe_share=np.array(shares),
+        refine_seconds=np.array(seconds),
+        refine_verified=np.array(verified, dtype=np.int64),
+        refine_cells=np.array(cells, dtype=np.int64),
+        refine_network=np.str_(str(network_path)),
+        refine_settings=np.array([latent_bound, tol, max_splits]),
+    )

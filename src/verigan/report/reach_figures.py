@@ -96,7 +96,10 @@ def refined_safe_map(
     ax.set_xlim(lower[:, 0].min(), upper[:, 0].max())
     ax.set_ylim(lower[:, 1].min(), upper[:, 1].max())
     _runway(ax)
-    ax.set_title(title or "P1 after refinement")
+    area = np.prod(upper - lower, axis=1)
+    on = ~off_runway
+    share = area[on & safe].sum() / area[on].sum() if on.any() else 0.0
+    ax.set_title(title or f"P1 after refinement: {100 * share:.1f}% of the runway area certified safe")
     _legend(fig)
     return fig
 
