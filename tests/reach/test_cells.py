@@ -68,8 +68,12 @@ def test_load_bounds_missing_and_corrupt_files(tmp_path):
         load_bounds(bad)
     pickled = tmp_path / "obj.npz"
     np.savez(pickled, p_edges=np.array([object()], dtype=object))
-    with pytest.raises(StoreError, match="not a readable .npz"):
+    with pytest.raises(StoreError, match="p_edges is not a plain numeric array"):
         load_bounds(pickled)
+    # a pickled settings entry is skipped, not fatal
+    g = grid(p=(-11, 11, 2), theta=(-30, 30, 2))
+    path = write_bounds(tmp_path / "b.npz", g, -1.0, 1.0, note=np.array([{"a": 1}], dtype=object))
+    assert "note" not in load_bounds(path).settings
 
 
 def test_index_ranges_closed_and_clamped():

@@ -174,7 +174,13 @@ def load_bounds(path) -> BoundsFile:
         raise InputError(f"{path}: no such file")
     try:
         with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
+            arrays = {}
+            for key in data.files:
+                try:
+                    arrays[key] = data[key]
+                except ValueError as e:  # e.g. a pickled object array
+                    if key in REQUIRED_KEYS + OPTIONAL_CELL_KEYS:
+                        raise StoreError(f"{path}: {key} is not a plain numeric array ({e})") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
         raise StoreError(f"{path}: not a readable .npz bounds file ({e})") from None
     missing = [key for key in REQUIRED_KEYS if key not in arrays]
@@ -209,9 +215,9 @@ def load_bounds(path) -> BoundsFile:
                 f"expected {grid.shape} (n_p, n_θ) from p_edges and theta_edges"
             )
         if key == "converged":
-            if a.dtype != np.bool_:
+            if not (a.dtype == np.bool_ or (np.issubdtype(a.dtype, np.integer) and np.isin(a, (0, 1)).all())):
                 raise StoreError(f"{path}: converged has dtype {a.dtype}, expected bool")
-            cells[key] = a.ravel().copy()
+            cells[key] = a.ravel().astype(bool)
         else:
             cells[key] = _numeric(path, key, a).ravel()
     lo, hi = cells["phi_min"], cells["phi_max"]
