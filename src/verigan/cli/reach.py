@@ -91,9 +91,27 @@ PAPER_COEFFS = (-0.74, -0.44)
     metavar="C1 C2",
     help="Steering law φ = C1·out1 + C2·out2 (degrees) for a two-output network.",
 )
-@click.option("--latent-bound", type=click.FloatRange(min=0.0), default=0.8, show_default=True)
-@click.option("--tol", type=click.FloatRange(min=0.0), default=1e-4, show_default=True)
-@click.option("--max-splits", type=click.IntRange(min=0), default=1000, show_default=True)
+@click.option(
+    "--latent-bound",
+    type=click.FloatRange(min=0.0),
+    default=0.8,
+    show_default=True,
+    help="--refine: latent box [-B, B]² (as `verigan bounds`).",
+)
+@click.option(
+    "--tol",
+    type=click.FloatRange(min=0.0),
+    default=1e-4,
+    show_default=True,
+    help="--refine: stop a cell's search at this gap (degrees).",
+)
+@click.option(
+    "--max-splits",
+    type=click.IntRange(min=0),
+    default=1000,
+    show_default=True,
+    help="--refine: branch-and-bound splits per cell.",
+)
 @click.option(
     "--refine-cells",
     "max_cells",
