@@ -3,7 +3,7 @@
 For an image ``o`` (``m`` pixels, [0, 1] convention) taken at state ``s``, the recall question of the paper
 (Section V) is how close the generator comes to it with the state held at ``s``:
 
-    d(o, s) = min_{z ∈ latent box, s' ∈ [s − r, s + r]} ‖G(z, s') − o‖₂         (r = ``state_radius``, often 0)
+    d(o, s) = min_{z ∈ latent box, s' ∈ [s − r, s + r]} ‖G(z, s') − o‖₂     (r = ``state_radius``, often 0)
 
 `certified_distance` brackets ``d`` by branch and bound over the latent box, many images at once:
 
@@ -18,8 +18,8 @@ For an image ``o`` (``m`` pixels, [0, 1] convention) taken at state ``s``, the r
   it and the larger of the two kept. Both carry an explicit float64 rounding margin.
 
 Sub-boxes whose lower bound reaches the image's upper bound are dropped; an image stops when
-``upper − lower ≤ tol`` (then ``converged``) or when its ``max_splits`` are spent. ``converged`` is computed from
-the reported numbers, so it is true exactly when the reported gap is at most ``tol``.
+``upper − lower ≤ tol`` (then ``converged``) or when its ``max_splits`` are spent. ``converged`` is computed
+from the reported numbers, so it is true exactly when the reported gap is at most ``tol``.
 
 `sampled_distance` is the paper's approximate method beside it: the minimum over a dense grid (or random
 samples) of latent points. It is an upper bound of ``d`` and never below the certified lower bound.
@@ -125,12 +125,12 @@ def sampled_distance(
     """The paper's approximate distance: minimum over latent samples of ``‖G(z, s_i) − o_i‖₂``.
 
     Arguments:
-        generator: ``(z, s) -> image``, ``n_latent + n_state`` inputs, ``m`` outputs in the images' convention.
+        generator: ``(z, s) -> image``, ``n_latent + n_state`` inputs, ``m`` outputs in the images' units.
         images: ``(N, m)`` or ``(N, 8, 16)``; states: ``(N, n_state)`` physical (p in m, θ in degrees).
         latent_lower, latent_upper: ``(n_latent,)`` the latent box.
-        samples: latent points per image. With ``seed=None`` a regular grid of ``⌈samples^(1/n_latent)⌉`` points
-            per axis, corners included (the same grid for every image); otherwise uniform random points from
-            ``np.random.default_rng(seed)``, fresh for each image.
+        samples: latent points per image. With ``seed=None`` a regular grid of ``⌈samples^(1/n_latent)⌉``
+            points per axis, corners included (the same grid for every image); otherwise uniform random
+            points from ``np.random.default_rng(seed)``, fresh for each image.
         chunk_rows: generator evaluations per batch (memory).
 
     Returns:
@@ -143,7 +143,10 @@ def sampled_distance(
     rng = None if seed is None else np.random.default_rng(seed)
     if rng is None:
         per_axis = max(1, int(np.ceil(samples ** (1.0 / n_latent) - 1e-9)))
-        axes = [np.linspace(a, b, per_axis) if per_axis > 1 else np.array([(a + b) / 2]) for a, b in zip(lo, hi)]
+        axes = [
+            np.linspace(a, b, per_axis) if per_axis > 1 else np.array([(a + b) / 2])
+            for a, b in zip(lo, hi, strict=True)
+        ]
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n_latent)
     count = per_axis**n_latent if rng is None else samples
     distance = np.empty(n)
@@ -152,7 +155,11 @@ def sampled_distance(
     for start in range(0, n, per_chunk):
         stop = min(n, start + per_chunk)
         k = stop - start
-        z = np.broadcast_to(grid, (k, count, n_latent)) if rng is None else rng.uniform(lo, hi, (k, count, n_latent))
+        z = (
+            np.broadcast_to(grid, (k, count, n_latent))
+            if rng is None
+            else rng.uniform(lo, hi, (k, count, n_latent))
+        )
         s = np.broadcast_to(states[start:stop, None, :], (k, count, states.shape[1]))
         x = np.concatenate([z, s], axis=-1).reshape(k * count, -1)
         target = np.repeat(images[start:stop], count, axis=0)
@@ -190,10 +197,10 @@ def certified_distance(
     objective_upper: Callable | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Distances:
-    """Certified ``[lower, upper]`` of ``min_{z ∈ latent box} ‖G(z, s_i) − o_i‖₂`` for each image, batched B&B.
+    """Certified ``[lower, upper]`` of ``min_{z ∈ latent box} ‖G(z, s_i) − o_i‖₂`` per image, batched B&B.
 
     Arguments:
-        generator: ``(z, s) -> image`` (``n_latent + n_state`` inputs, ``m`` outputs, same convention as images).
+        generator: ``(z, s) -> image`` (``n_latent + n_state`` inputs, ``m`` outputs, as the images).
         images: ``(N, m)`` or ``(N, 8, 16)``; states: ``(N, n_state)`` physical units.
         latent_lower, latent_upper: ``(n_latent,)`` the latent box (see `latent_box`).
         state_radius: half-width of the state box around each ``s_i`` (0: the state is fixed; the paper 1e-5).
@@ -210,14 +217,16 @@ def certified_distance(
 
     Returns:
         `Distances`. Why sound: every sub-box's lower bound is a float64-safe lower bound of f over the box
-        (module docstring), every upper bound is attained at a concrete latent point, and a box is dropped only
-        when its lower bound is at least the image's upper bound.
+        (module docstring), every upper bound is attained at a concrete latent point, and a box is dropped
+        only when its lower bound is at least the image's upper bound.
     """
     images, states, lat_lo, lat_hi = _check(generator, images, states, latent_lower, latent_upper)
     if not (tol > 0 and np.isfinite(tol)):
         raise InputError(f"`tol` must be positive, got {tol!r}")
     if max_splits < 0 or initial_grid < 1 or boxes_per_image < 1 or max_batch < 2:
-        raise InputError("`max_splits` ≥ 0, `initial_grid` ≥ 1, `boxes_per_image` ≥ 1 and `max_batch` ≥ 2 needed")
+        raise InputError(
+            "`max_splits` ≥ 0, `initial_grid` ≥ 1, `boxes_per_image` ≥ 1 and `max_batch` ≥ 2 needed"
+        )
     if not (state_radius >= 0 and np.isfinite(state_radius)):
         raise InputError(f"`state_radius` must be ≥ 0, got {state_radius!r}")
     enclose, project = _default_bounds(generator, linear_bounds, objective_upper)
@@ -231,7 +240,9 @@ def certified_distance(
 
     # Initial sub-boxes: a grid over the latent dimensions.
     edges = np.linspace(0.0, 1.0, initial_grid + 1)
-    cells = np.stack(np.meshgrid(*[np.arange(initial_grid)] * n_lat, indexing="ij"), axis=-1).reshape(-1, n_lat)
+    cells = np.stack(np.meshgrid(*[np.arange(initial_grid)] * n_lat, indexing="ij"), axis=-1).reshape(
+        -1, n_lat
+    )
     width = full_hi - full_lo
     owner = np.repeat(np.arange(n_img), len(cells))
     lo = full_lo[owner].copy()
@@ -251,7 +262,15 @@ def certified_distance(
         for start in range(0, len(owner), max_batch):
             sl = slice(start, start + max_batch)
             lb[sl], xbar = _box_lower_bounds(
-                enclose, project, generator, lo[sl], hi[sl], images[owner[sl]], states[owner[sl]], n_lat, newton_steps
+                enclose,
+                project,
+                generator,
+                lo[sl],
+                hi[sl],
+                images[owner[sl]],
+                states[owner[sl]],
+                n_lat,
+                newton_steps,
             )
             x = np.concatenate([xbar[:, :n_lat], states[owner[sl]]], axis=1)
             d = _distance(generator, x, images[owner[sl]])
@@ -331,17 +350,19 @@ def _update_best(upper: Array, z_best: Array, owner: IntArray, d: Array, z: Arra
 
 
 def _concretise(a: Array, b: Array, c: Array, r: Array, sign: float) -> Array:
-    """Sound ``min`` (sign −1) or ``max`` (sign +1) over the box ``c ± r`` of ``a x + b``; a (B,m,n), b (B,m)."""
+    """Sound ``min`` (sign −1) or ``max`` (sign +1) over the box ``c ± r`` of ``a x + b``; a (B,m,n)."""
     mid = np.einsum("bmn,bn->bm", a, c) + b
     spread = np.abs(a) @ r[:, :, None]
     spread = spread[..., 0]
     n = a.shape[-1]
-    margin = 2 * (n + 4) * _EPS * (np.abs(a) @ (np.abs(c) + r)[:, :, None])[..., 0] + 2 * (n + 4) * _EPS * np.abs(b)
+    margin = 2 * (n + 4) * _EPS * (np.abs(a) @ (np.abs(c) + r)[:, :, None])[..., 0] + 2 * (
+        n + 4
+    ) * _EPS * np.abs(b)
     return mid + sign * (spread + margin)
 
 
 def _pieces(a_l, b_l, a_u, b_u, o, x):
-    """Per pixel: the lower piece ``a_l x + b_l − o``, the upper piece ``o − a_u x − b_u`` and h = max(0, both)."""
+    """Per pixel: the lower piece ``a_l x + b_l − o`` and the upper piece ``o − a_u x − b_u``."""
     below = np.einsum("b...mn,b...n->b...m", a_l, x) + b_l - o
     above = o - np.einsum("b...mn,b...n->b...m", a_u, x) - b_u
     return below, above
@@ -350,9 +371,9 @@ def _pieces(a_l, b_l, a_u, b_u, o, x):
 def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, n_lat, newton_steps):
     """Sound lower bounds of min over each box of ‖G(x) − o‖₂, and the point x̄ found.
 
-    Arguments: ``enclose(lo, hi)`` -> linear bounds (A_lower, b_lower, A_upper, b_upper), ``project(lo, hi, c)`` ->
-    sound upper bound ``(B,)`` of max over the box of ``c·G(x)``; boxes ``lo, hi`` (B, n), ``targets`` (B, m),
-    ``states`` (B, n_state) the images' own states (where x̄ is evaluated).
+    Arguments: ``enclose(lo, hi)`` -> linear bounds (A_lower, b_lower, A_upper, b_upper),
+    ``project(lo, hi, c)`` -> sound upper bound ``(B,)`` of max over the box of ``c·G(x)``; boxes ``lo, hi``
+    (B, n), ``targets`` (B, m), ``states`` (B, n_state) the images' own states (where x̄ is evaluated).
     """
     bounds = enclose(lo, hi)
     a_l = np.asarray(bounds.A_lower, dtype=np.float64)
@@ -361,7 +382,9 @@ def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, n_la
     b_u = np.asarray(bounds.b_upper, dtype=np.float64)
     m, n = targets.shape[1], lo.shape[1]
     c = np.clip((lo + hi) / 2, lo, hi)
-    r = np.maximum(np.maximum(hi - c, c - lo), 0.0) * (1 + 4 * _EPS)  # c ± r contains [lo, hi] despite rounding
+    r = np.maximum(np.maximum(hi - c, c - lo), 0.0) * (
+        1 + 4 * _EPS
+    )  # c ± r contains [lo, hi] despite rounding
 
     # Interval box: d_i = max(0, l_i − o_i, o_i − u_i), l and u outward-rounded.
     l_box = _concretise(a_l, b_l, c, r, -1.0)
@@ -418,7 +441,7 @@ def _newton(a_l, b_l, a_u, b_u, o, x, lo, hi, n_lat, steps):
 
     f is convex and piecewise quadratic; its Gauss–Newton Hessian on the active pieces is exact on each piece.
     Coordinates at a bound with the gradient pushing outward are held (Bertsekas' projected Newton). Each step
-    tries a few step lengths and keeps the best point, so f never increases. Only the quality of x̄ depends on this.
+    tries a few step lengths and keeps the best point, so f never increases. Only x̄'s quality depends on this.
     """
     x = x.copy()
     bsz = x.shape[0]
