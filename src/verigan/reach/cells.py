@@ -71,10 +71,10 @@ class Grid:
         does with the interior edges as splits.
 
         Arguments:
-            lower, upper: (B, 2) finite boxes.
+            lower, upper: (B, 2) finite boxes (p m, θ deg).
 
         Returns:
-            lo, hi: (B, 2) int, inclusive cell-index ranges (i_p, i_θ); always lo ≤ hi.
+            lo, hi: (B, 2) int, inclusive cell-index ranges (i_p, i_θ); lo ≤ hi when lower ≤ upper.
         """
         lo = np.empty(lower.shape, dtype=np.int64)
         hi = np.empty(lower.shape, dtype=np.int64)
