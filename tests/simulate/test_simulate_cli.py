@@ -1,0 +1,51 @@
+"""``verigan simulate`` through the CLI: npz contents, figures and errors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tests._nets import random_network
+from verigan.cli.main import main
+from verigan.networks import save_nnet
+
+
+def _nets(tmp_path, rng):
+    controller = random_network(rng, (128, 6, 2), scale=0.2)
+    generator = random_network(rng, (4, 8, 128), scale=0.3)
+    save_nnet(controller, tmp_path / "c.nnet")
+    save_nnet(generator, tmp_path / "g.nnet")
+    return tmp_path / "c.nnet", tmp_path / "g.nnet"
+
+
+def test_simulate_writes_both_runs_and_figures(tmp_path, rng):
+    c, g = _nets(tmp_path, rng)
+    out = tmp_path / "traj.npz"
+    common = ["simulate", "--controller", str(c), "--generator", str(g), "--starts", "3", "--duration", "3"]
+    assert main([*common, "--p-range", "-4", "4", "--out", str(out)]) == 0
+    r = np.load(out)
+    np.testing.assert_allclose(r["p0"], [-4, 0, 4])
+    for run in ("rendered", "generated"):
+        assert r[f"{run}_p"].shape == (3, 61) and r[f"{run}_p_hat"].shape == (3, 3)
+        np.testing.assert_allclose(r[f"{run}_p"][:, 0], [-4, 0, 4])
+        np.testing.assert_allclose(r[f"{run}_phi"], -0.74 * r[f"{run}_p_hat"] - 0.44 * r[f"{run}_theta_hat"])
+    for suffix in ("trajectories", "predictions"):
+        assert (tmp_path / f"traj_{suffix}.png").stat().st_size > 0
+    # seeded: the same command gives the same trajectories
+    again = tmp_path / "again.npz"
+    assert main([*common, "--p-range", "-4", "4", "--out", str(again), "--no-figures"]) == 0
+    np.testing.assert_array_equal(np.load(again)["generated_p"], r["generated_p"])
+    np.testing.assert_array_equal(np.load(again)["rendered_p"], r["rendered_p"])
+
+
+def test_simulate_errors(tmp_path, rng, capsys):
+    c, g = _nets(tmp_path, rng)
+    out = str(tmp_path / "o.npz")
+    assert main(["simulate", "--controller", str(g), "--generator", str(g), "--out", out]) == 2
+    assert "128 -> 2" in capsys.readouterr().err
+    assert main(["simulate", "--controller", str(c), "--generator", str(c), "--out", out]) == 2
+    assert "(z1, z2, p, θ)" in capsys.readouterr().err
+    assert (
+        main(["simulate", "--controller", str(c), "--generator", str(g), "--out", str(tmp_path / "o.csv")])
+        == 2
+    )
+    assert "npz" in capsys.readouterr().err
