@@ -18,7 +18,13 @@ STATES = np.array([[0.0, 0.0, 400.0], [-5.0, 12.0, 350.0], [8.0, -25.0, 60.0]])
 def plain(**changes) -> render.RendererParams:
     """Markings on a clean runway, no nuisance: for geometry checks."""
     base = render.RendererParams(
-        tyre_heavy=0.0, tyre_clean=0.0, gain_sd=0.0, offset_sd=0.0, tyre_sd=0.0, noise_sd=0.0, haze_distance=1e9
+        tyre_heavy=0.0,
+        tyre_clean=0.0,
+        gain_sd=0.0,
+        offset_sd=0.0,
+        tyre_sd=0.0,
+        noise_sd=0.0,
+        haze_distance=1e9,
     )
     return replace(base, **changes)
 
@@ -45,7 +51,12 @@ def test_render_equals_preprocessed_capture():
 
 def test_progress_callback():
     calls = []
-    render.render(np.repeat(STATES, 3, axis=0), seed=0, batch=4, progress=lambda done, total: calls.append((done, total)))
+    render.render(
+        np.repeat(STATES, 3, axis=0),
+        seed=0,
+        batch=4,
+        progress=lambda done, total: calls.append((done, total)),
+    )
     assert calls == [(4, 9), (8, 9), (9, 9)]
 
 
@@ -57,7 +68,9 @@ def _paint_column(capture: np.ndarray, row: int) -> float:
 
 
 def test_centreline_moves_right_as_the_nose_turns_left():
-    params = plain(dash_length=30.48, dash_period=30.48, edge_line_width=0.0, center_width=1.5, cam_lateral=0.0)
+    params = plain(
+        dash_length=30.48, dash_period=30.48, edge_line_width=0.0, center_width=1.5, cam_lateral=0.0
+    )
     states = np.array([[0.0, -8.0, 400.0], [0.0, 0.0, 400.0], [0.0, 8.0, 400.0]])
     captures = render.render_capture(states, seed=0, params=params)
     columns = [_paint_column(c, 30) for c in captures]
@@ -67,7 +80,9 @@ def test_centreline_moves_right_as_the_nose_turns_left():
 
 def test_right_edge_line_moves_right_as_the_aircraft_moves_left():
     params = plain(center_width=0.0, edge_line_width=1.0)
-    states = np.array([[-4.0, 0.0, 400.0], [0.0, 0.0, 400.0], [4.0, 0.0, 400.0]])  # p > 0: left of the centreline
+    states = np.array(
+        [[-4.0, 0.0, 400.0], [0.0, 0.0, 400.0], [4.0, 0.0, 400.0]]
+    )  # p > 0: left of the centreline
     captures = render.render_capture(states, seed=0, params=params)
     # the right edge line in a row where it is in view
     columns = [_paint_column(c[:, 180:], 40) + 180 for c in captures]

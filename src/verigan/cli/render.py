@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import contextlib
-import sys
 import json
+import sys
 from pathlib import Path
 
 import click
@@ -43,14 +43,31 @@ def progress_bar(total: int, label: str):
 
 
 @click.command()
-@click.option("--states", "states_path", required=True, type=click.Path(path_type=Path),
-              help="CSV with header columns p,theta,downtrack (m, degrees, m).")
-@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, 8, 16) .npy.")
+@click.option(
+    "--states",
+    "states_path",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="CSV with header columns p,theta,downtrack (m, degrees, m).",
+)
+@click.option(
+    "--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, 8, 16) .npy."
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the nuisance variation.")
-@click.option("--params", "params_path", type=click.Path(path_type=Path), default=None,
-              help="Renderer parameters (JSON); default: the calibrated ones shipped with verigan.")
-@click.option("--capture", "capture_out", type=click.Path(path_type=Path), default=None,
-              help="Also write the full 360x200 grayscale captures, (N, 200, 360) uint8 .npy.")
+@click.option(
+    "--params",
+    "params_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Renderer parameters (JSON); default: the calibrated ones shipped with verigan.",
+)
+@click.option(
+    "--capture",
+    "capture_out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Also write the full 360x200 grayscale captures, (N, 200, 360) uint8 .npy.",
+)
 def cli(states_path, out, seed, params_path, capture_out):
     """Render TinyTaxiNet observations (N, 8, 16) float32 for the states of a CSV file."""
     import numpy as np

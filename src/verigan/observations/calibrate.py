@@ -2,14 +2,17 @@
 
 Objective: the mean squared difference between the real 8×16 TinyTaxiNet inputs and the renders at the same
 labelled states (p, θ, downtrack), with the per-image nuisance switched off (gain, offset and tyre-strength
-spread 0; the image-noise texture kept at its level, since it shifts the brightest-16 block means) and one fixed
+spread 0; the image-noise texture kept at its level, since it shifts the brightest-16 block means) and one
+fixed
 seed, so that the objective is a deterministic function of the parameters. Optimiser: scipy's Nelder–Mead
 (adaptive) on the parameters in `FREE`, each scaled by a typical step, in two rounds.
 
-Held-out check: the frames are split by trajectory — ``..._clear_1_*`` fits, ``..._clear_2_*`` is only reported —
+Held-out check: the frames are split by trajectory — ``..._clear_1_*`` fits, ``..._clear_2_*`` is only
+reported —
 so the fit is not judged on the images it saw.
 
-Run as ``python -m verigan.observations.calibrate ../shared/xplane/smaller_ims --out src/verigan/data/renderer_params.json``
+Run as ``python -m verigan.observations.calibrate ../shared/xplane/smaller_ims --out
+src/verigan/data/renderer_params.json``
 (a few minutes on 2 cores; use ``nice``). This module is a script at the edge: it reads files and prints.
 """
 
@@ -23,29 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from verigan.observations import datasets, render
+from verigan.observations import datasets, preprocess, render
 
-FREE: dict[str, float] = {
-    "cam_lateral": 0.5,
-    "cam_height": 0.3,
-    "cam_pitch": 1.0,
-    "cam_yaw": 1.0,
-    "hfov": 3.0,
-    "runway_width": 2.0,
-    "center_width": 0.3,
-    "dash_phase": 5.0,
-    "paint": 15.0,
-    "shoulder": 10.0,
-    "grass": 10.0,
-    "haze": 15.0,
-    "tyre_heavy": 0.1,
-    "tyre_spread": 1.0,
-    "tyre_offset": 1.0,
-    "noise_sd": 2.0,
-}
-"""The fitted parameters and their typical steps (the optimiser's scaling)."""
 LIMITS: dict[str, tuple[float, float]] = {
     "cam_height": (0.3, 10.0),
+    "haze_distance": (50.0, 1e5),
     "hfov": (20.0, 120.0),
     "center_width": (0.05, 3.0),
     "noise_sd": (0.0, 40.0),
@@ -55,6 +40,132 @@ LIMITS: dict[str, tuple[float, float]] = {
 }
 """Box the optimiser's values are clipped to (physical sense; Nelder–Mead is unconstrained)."""
 FIT_SEED = 0
+
+
+GEOMETRY: dict[str, float] = {
+    "cam_lateral": 0.5,
+    "cam_forward": 1.0,
+    "cam_height": 0.2,
+    "cam_pitch": 0.5,
+    "cam_yaw": 0.5,
+    "cam_roll": 0.5,
+    "hfov": 2.0,
+    "runway_width": 1.0,
+}
+"""Stage 1 (geometry from the paint): the camera and runway width, and their typical steps."""
+APPEARANCE: dict[str, float] = {
+    "center_width": 0.2,
+    "dash_phase": 3.0,
+    "paint": 10.0,
+    "shoulder": 8.0,
+    "grass": 8.0,
+    "haze": 10.0,
+    "haze_distance": 300.0,
+    "tyre_heavy": 0.08,
+    "tyre_spread": 0.8,
+    "tyre_offset": 0.8,
+    "noise_sd": 2.0,
+}
+"""Stage 2 (8×16 pixel error): gray levels, marks and noise, geometry fixed."""
+PAINT_CONTRAST = 28.0
+"""A capture pixel is paint when it exceeds its row's median by this many gray levels (and is above 165)."""
+VIEW_ROWS = (6, 136)
+VIEW_COLS = (62, 360)
+"""The part of the capture the geometry stage looks at (the crop, less the engine nacelle), pixels."""
+CAP_PIXELS = 40.0
+"""Distances beyond this many pixels count as this (robust to unmodelled bright things)."""
+
+
+def paint_mask(capture: np.ndarray) -> np.ndarray:
+    """Bright paint pixels of a uint8 (200, 360) capture (edge lines, visible dashes): bool (200, 360)."""
+    c = capture.astype(np.float64)
+    background = np.median(c[:, VIEW_COLS[0] :], axis=1, keepdims=True)
+    mask = (c - background > PAINT_CONTRAST) & (c > 165)
+    outside = np.ones_like(mask)
+    outside[VIEW_ROWS[0] : VIEW_ROWS[1], VIEW_COLS[0] : VIEW_COLS[1]] = False
+    mask[outside] = False
+    return mask
+
+
+def geometry_error(params: render.RendererParams, states: np.ndarray, masks: np.ndarray, distances) -> float:
+    """Symmetric, capped line-distance error (mean pixels) between the real paint and the modelled lines.
+
+    Forward: each real paint pixel is cast to the ground; its lateral distance to the nearest edge line or the
+    centreline, converted to pixels at its range. Reverse: points along the modelled edge lines are projected
+    into the capture; the distance (pixels) to the nearest real paint pixel is read from ``distances`` (the
+    distance transforms of ``masks``). Both capped at `CAP_PIXELS`, averaged, summed.
+    """
+    from scipy.ndimage import map_coordinates
+
+    edge = params.runway_width / 2 - params.edge_line_width / 2
+    focal = (render.FULL_FRAME[0] / 2) / np.tan(np.radians(params.hfov) / 2) * 360 / 430
+    forward, reverse = [], []
+    along = params.cam_forward + np.geomspace(4.0, 600.0, 120)
+    for state, mask, dist in zip(states, masks, distances, strict=True):
+        p, theta = state[0], np.radians(state[1])  # the lines do not depend on downtrack
+        s, c = np.sin(theta), np.cos(theta)
+        rows, cols = np.nonzero(mask)
+        x, y, hits = render.ground_points(params, rows + 0.5, cols + 0.5)
+        u = -p - x * s + y * c
+        d = np.minimum(np.abs(np.abs(u) - edge), np.abs(u))
+        px = np.where(hits, d * focal / np.maximum(np.hypot(x, y), 1.0), CAP_PIXELS)
+        forward.append(np.minimum(px, CAP_PIXELS))
+        for side in (-1.0, 1.0):
+            du = side * edge + p
+            dv = along - params.cam_forward  # points ahead of the aircraft, along the runway
+            gx = -du * s + dv * c
+            gy = du * c + dv * s
+            r, col, front = render.project(params, gx, gy)
+            inside = (
+                front
+                & (r >= VIEW_ROWS[0])
+                & (r < VIEW_ROWS[1])
+                & (col >= VIEW_COLS[0])
+                & (col < VIEW_COLS[1])
+            )
+            if inside.any():
+                value = map_coordinates(dist, [r[inside] - 0.5, col[inside] - 0.5], order=1, mode="nearest")
+                reverse.append(np.minimum(value, CAP_PIXELS))
+    f = np.concatenate(forward) if forward else np.zeros(1)
+    r = np.concatenate(reverse) if reverse else np.full(1, CAP_PIXELS)
+    return float(np.mean(f) + np.mean(r))
+
+
+def fit_geometry(states, captures, start, *, maxiter=600, log=print) -> render.RendererParams:
+    """Stage 1: minimise `geometry_error` over `GEOMETRY` (Nelder–Mead) from ``start``."""
+    from scipy.ndimage import distance_transform_edt
+
+    masks = np.stack([paint_mask(c) for c in captures])
+    distances = [distance_transform_edt(~m) for m in masks]
+    return _nelder_mead(lambda p: geometry_error(p, states, masks, distances), start, GEOMETRY, maxiter, log)
+
+
+def _nelder_mead(error, start, free, maxiter, log):
+    from scipy.optimize import minimize
+
+    names = list(free)
+    scale = np.array([free[k] for k in names])
+    x0 = np.array([getattr(start, k) for k in names]) / scale
+    evaluations = [0]
+
+    def unpack(x):
+        values = dict(zip(names, (x * scale).tolist(), strict=True))
+        for name, (low, high) in LIMITS.items():
+            if name in values:
+                values[name] = float(np.clip(values[name], low, high))
+        return replace(start, **values)
+
+    def f(x):
+        evaluations[0] += 1
+        err = error(unpack(x))
+        if evaluations[0] % 100 == 0:
+            log(f"  evaluation {evaluations[0]}: error {err:.5f}")
+        return err
+
+    simplex = np.vstack([x0, x0 + np.eye(len(x0))])  # one typical step along each parameter
+    options = {"maxiter": maxiter, "adaptive": True, "xatol": 1e-3, "initial_simplex": simplex}
+    result = minimize(f, x0, method="Nelder-Mead", options=options)
+    return unpack(result.x)
 
 
 def objective_params(params: render.RendererParams) -> render.RendererParams:
@@ -68,33 +179,9 @@ def pixel_error(params: render.RendererParams, states: np.ndarray, images: np.nd
     return float(np.mean((rendered.astype(np.float64) - images) ** 2))
 
 
-def fit(
-    states: np.ndarray, images: np.ndarray, start: render.RendererParams, *, maxiter: int = 400, log=print
-) -> render.RendererParams:
-    """Minimise `pixel_error` over `FREE` from ``start`` with Nelder–Mead; returns the fitted parameters."""
-    from scipy.optimize import minimize
-
-    names = list(FREE)
-    scale = np.array([FREE[k] for k in names])
-    x0 = np.array([getattr(start, k) for k in names]) / scale
-    evaluations = [0]
-
-    def unpack(x):
-        values = dict(zip(names, (x * scale).tolist(), strict=True))
-        for name, (low, high) in LIMITS.items():
-            if name in values:
-                values[name] = float(np.clip(values[name], low, high))
-        return replace(start, **values)
-
-    def f(x):
-        evaluations[0] += 1
-        err = pixel_error(unpack(x), states, images)
-        if evaluations[0] % 50 == 0:
-            log(f"  evaluation {evaluations[0]}: mse {err:.5f}")
-        return err
-
-    result = minimize(f, x0, method="Nelder-Mead", options={"maxiter": maxiter, "adaptive": True, "xatol": 1e-3})
-    return unpack(result.x)
+def fit_appearance(states, images, start, *, maxiter=400, log=print) -> render.RendererParams:
+    """Stage 2: minimise `pixel_error` over `APPEARANCE` (Nelder–Mead) from ``start``, geometry fixed."""
+    return _nelder_mead(lambda p: pixel_error(p, states, images), start, APPEARANCE, maxiter, log)
 
 
 def evaluate(params, states, images, network=None) -> dict:
@@ -120,15 +207,20 @@ def split_by_run(folder: Path) -> np.ndarray:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folder", type=Path, help="X-Plane folder with labels.csv (../shared/xplane/smaller_ims)")
+    parser.add_argument(
+        "folder", type=Path, help="X-Plane folder with labels.csv (../shared/xplane/smaller_ims)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="where to write the fitted parameters (JSON)")
     parser.add_argument("--start", type=Path, default=None, help="start from these parameters (JSON)")
-    parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--maxiter", type=int, default=400)
+    parser.add_argument(
+        "--skip-geometry", action="store_true", help="keep the start's camera and runway width"
+    )
+    parser.add_argument("--maxiter", type=int, default=600)
     parser.add_argument("--network", type=Path, default=None, help="TinyTaxiNet.nnet, to report its MAE")
     args = parser.parse_args(argv)
 
-    images, states = datasets.read_xplane_folder(args.folder)
+    captures, states = datasets.read_xplane_captures(args.folder)
+    images = preprocess.from_capture(captures)
     fit_rows = split_by_run(args.folder)
     if args.start is not None:
         params = render.RendererParams.from_dict(json.loads(args.start.read_text()), source=str(args.start))
@@ -140,11 +232,16 @@ def main(argv=None) -> None:
 
         network = load_nnet(args.network, normalization="ignore")
     t0 = time.time()
-    print(f"start: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f}")
-    for k in range(args.rounds):
-        params = fit(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
-        print(f"round {k + 1}: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f} "
-              f"({time.time() - t0:.0f} s)")
+    if not args.skip_geometry:
+        params = fit_geometry(states[fit_rows], captures[fit_rows], params, maxiter=args.maxiter)
+        fitted = ", ".join(f"{k} {getattr(params, k):.3f}" for k in GEOMETRY)
+        print(f"geometry: {fitted} ({time.time() - t0:.0f} s)")
+    print(f"appearance start: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f}")
+    params = fit_appearance(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
+    print(
+        f"appearance: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f} "
+        f"({time.time() - t0:.0f} s)"
+    )
     for name, rows in (("fit (run 1)", fit_rows), ("held out (run 2)", ~fit_rows)):
         report = evaluate(params, states[rows], images[rows], network)
         print(f"{name}: " + ", ".join(f"{k} {v:.4f}" for k, v in report.items()))

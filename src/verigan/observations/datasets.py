@@ -1,4 +1,5 @@
-"""Observation datasets on disk: X-Plane PNG folders with ``labels.csv``, the VerifyGAN HDF5 layout, state CSVs.
+"""Observation datasets on disk: X-Plane PNG folders with ``labels.csv``, the VerifyGAN HDF5 layout, state
+CSVs.
 
 Every reader hands back validated arrays — images float32 (N, 8, 16) in TinyTaxiNet's input convention, states
 float64 (N, 3) rows (p m, θ deg, downtrack m) — or raises `InputError` naming the file and the problem.
@@ -33,7 +34,8 @@ STATE_COLUMNS = ("p", "theta", "downtrack")
 PAPER_P_RANGE = (-11.0, 11.0)
 PAPER_THETA_RANGE = (-30.0, 30.0)
 PAPER_DOWNTRACK_RANGE = (322.0, 522.0)
-"""The paper's GAN training data: uniform crosstrack (m), heading (deg) and downtrack (m) over a clean stretch."""
+"""The paper's GAN training data: uniform crosstrack (m), heading (deg) and downtrack (m) over a clean
+stretch."""
 
 
 def sample_states(
@@ -43,7 +45,8 @@ def sample_states(
     p: tuple[float, float] = PAPER_P_RANGE,
     theta: tuple[float, float] = PAPER_THETA_RANGE,
 ) -> np.ndarray:
-    """The paper's state sampling: p ~ U[p], θ ~ U[theta] (deg), downtrack ~ U[downtrack] (m) → float64 (n, 3)."""
+    """The paper's state sampling: p ~ U[p], θ ~ U[theta] (deg), downtrack ~ U[downtrack] (m) → float64 (n,
+    3)."""
     if n < 0:
         raise InputError(f"n = {n}: the number of states must be ≥ 0")
     for name, (lo, hi) in (("p", p), ("theta", theta), ("downtrack", downtrack)):
@@ -58,10 +61,18 @@ def sample_states(
 def read_xplane_folder(path) -> tuple[np.ndarray, np.ndarray]:
     """Read an X-Plane PNG folder with ``labels.csv`` and preprocess every image for TinyTaxiNet.
 
-    Arguments: ``path`` a folder holding ``labels.csv`` (columns ``image_filename`` and `LABEL_COLUMNS`) and the
+    Arguments: ``path`` a folder holding ``labels.csv`` (columns ``image_filename`` and `LABEL_COLUMNS`) and
+    the
     PNGs it names: 1720×960 or 430×240 RGB grabs, or 360×200 captures (which skip the row cut).
     Returns (images float32 (N, 8, 16), states float64 (N, 3) rows (p m, θ deg, downtrack m)).
     """
+    captures, states = read_xplane_captures(path)
+    return pp.from_capture(captures), states
+
+
+def read_xplane_captures(path) -> tuple[np.ndarray, np.ndarray]:
+    """Like `read_xplane_folder`, but stop at the 360×200 grayscale capture: (uint8 (N, 200, 360), states (N,
+    3))."""
     from PIL import Image, UnidentifiedImageError
 
     folder = Path(path)
@@ -86,11 +97,11 @@ def read_xplane_folder(path) -> tuple[np.ndarray, np.ndarray]:
         if size not in allowed:
             sizes = ", ".join(f"{w}×{h}" for w, h in sorted(allowed))
             raise InputError(f"{file}: size {size[0]}×{size[1]}, expected one of {sizes}")
-        images.append(pp.from_screenshot(rgb))
+        images.append(pp.capture_from_screenshot(rgb))
         states.append([_number(labels, line, row, LABEL_COLUMNS[k]) for k in STATE_COLUMNS])
     if not images:
         raise InputError(f"{labels}: no images listed")
-    return np.stack(images).astype(np.float32), np.asarray(states, dtype=np.float64)
+    return np.stack(images), np.asarray(states, dtype=np.float64)
 
 
 def read_h5(path) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +123,9 @@ def read_h5(path) -> tuple[np.ndarray, np.ndarray]:
         arrays = {}
         for name in ("X_train", "y_train"):
             if name not in handle or not isinstance(handle[name], h5py.Dataset):
-                raise InputError(f"{path}: no dataset {name!r} (found: {', '.join(sorted(handle)) or 'none'})")
+                raise InputError(
+                    f"{path}: no dataset {name!r} (found: {', '.join(sorted(handle)) or 'none'})"
+                )
             data = handle[name]
             if not np.issubdtype(data.dtype, np.number):
                 raise InputError(f"{path}: dataset {name!r} has dtype {data.dtype}, expected numbers")
@@ -134,10 +147,14 @@ def read_h5(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _orientation(path: Path, x: np.ndarray, y: np.ndarray) -> str:
-    """'numpy' ((N, 3), (N, 8, 16)) or 'julia' ((3, N), (16, 8, N)); refuse shapes that fit neither or both."""
+    """'numpy' ((N, 3), (N, 8, 16)) or 'julia' ((3, N), (16, 8, N)); refuse shapes that fit neither or
+    both."""
     rows, cols = pp.OBSERVATION_SHAPE
     x_fits = {"numpy": x.ndim == 2 and x.shape[1] == 3, "julia": x.ndim == 2 and x.shape[0] == 3}
-    y_fits = {"numpy": y.ndim == 3 and y.shape[1:] == (rows, cols), "julia": y.ndim == 3 and y.shape[:2] == (cols, rows)}
+    y_fits = {
+        "numpy": y.ndim == 3 and y.shape[1:] == (rows, cols),
+        "julia": y.ndim == 3 and y.shape[:2] == (cols, rows),
+    }
     if not any(x_fits.values()):
         raise InputError(f"{path}: X_train has shape {x.shape}, expected (N, 3) or Julia's (3, N)")
     if not any(y_fits.values()):
@@ -158,7 +175,8 @@ def _orientation(path: Path, x: np.ndarray, y: np.ndarray) -> str:
 
 
 def write_h5(path, states, images) -> None:
-    """Write states float64 (N, 3) (p m, θ deg, downtrack m) and images (N, 8, 16) as ``X_train`` / ``y_train``."""
+    """Write states float64 (N, 3) (p m, θ deg, downtrack m) and images (N, 8, 16) as ``X_train`` /
+    ``y_train``."""
     import h5py
 
     states = np.asarray(states, dtype=np.float64)
@@ -179,7 +197,9 @@ def read_states_csv(path) -> np.ndarray:
     """Read a CSV with header columns ``p,theta,downtrack`` (m, deg, m; others ignored) → float64 (N, 3)."""
     path = Path(path)
     rows = _read_csv_rows(path, list(STATE_COLUMNS))
-    states = np.array([[_number(path, line, row, k) for k in STATE_COLUMNS] for line, row in rows], dtype=np.float64)
+    states = np.array(
+        [[_number(path, line, row, k) for k in STATE_COLUMNS] for line, row in rows], dtype=np.float64
+    )
     return states.reshape(-1, 3)
 
 

@@ -10,7 +10,8 @@ The pipeline (NASA ULI X-Plane simulator, as used by the paper):
 5. 16×16 blocks → the mean of each block's 16 brightest pixels → 8×16 (keeps the thin bright markings);
 6. subtract the image mean, add 0.5, clip to [0, 1].
 
-A renderer only has to produce step 1's capture (`from_capture`); real grabs of any of the known sizes go through
+A renderer only has to produce step 1's capture (`from_capture`); real grabs of any of the known sizes go
+through
 `from_screenshot`. Both return float32 (N, 8, 16), the network reads them flattened row-major (N, 128).
 """
 
@@ -80,9 +81,11 @@ def resize_cropped(cropped: np.ndarray) -> np.ndarray:
 
 
 def blocks_to_observation(resized: np.ndarray) -> np.ndarray:
-    """Steps 5–6 on (N, 128, 256) images in [0, 1]: brightest-16 block means, mean shift, clip → float32 (N, 8, 16).
+    """Steps 5–6 on (N, 128, 256) images in [0, 1]: brightest-16 block means, mean shift, clip → float32 (N,
+    8, 16).
 
-    Each 16×16 block becomes the mean of its 16 largest values; then each image has its mean subtracted and 0.5
+    Each 16×16 block becomes the mean of its 16 largest values; then each image has its mean subtracted and
+    0.5
     added, and is clipped to [0, 1] — so the network sees contrast, not absolute brightness.
     """
     resized = np.asarray(resized, dtype=np.float64)
@@ -96,14 +99,16 @@ def blocks_to_observation(resized: np.ndarray) -> np.ndarray:
 
 
 def from_screenshot(rgb: np.ndarray) -> np.ndarray:
-    """The 8×16 observation of one X-Plane grab (uint8 (H, W, 3), see `capture_from_screenshot`) → float32 (8, 16)."""
+    """The 8×16 observation of one X-Plane grab (uint8 (H, W, 3), see `capture_from_screenshot`) → float32 (8,
+    16)."""
     return from_capture(capture_from_screenshot(rgb))
 
 
 def preprocess(images: np.ndarray) -> np.ndarray:
     """TinyTaxiNet inputs of a batch of grabs or captures.
 
-    Arguments: ``images`` uint8, either RGB grabs (N, H, W, 3) of one of `SCREENSHOT_SIZES` (or (N, 200, 360, 3)
+    Arguments: ``images`` uint8, either RGB grabs (N, H, W, 3) of one of `SCREENSHOT_SIZES` (or (N, 200, 360,
+    3)
     RGB captures) or grayscale captures (N, 200, 360). Returns float32 (N, 8, 16) in [0, 1].
     """
     images = np.asarray(images)

@@ -1,21 +1,27 @@
 """A ray-cast renderer of the right-wing camera's view of a flat runway → TinyTaxiNet observations.
 
-The camera is a pinhole rigidly mounted on the aircraft (lateral offset, forward offset, height, yaw, pitch, roll,
+The camera is a pinhole rigidly mounted on the aircraft (lateral offset, forward offset, height, yaw, pitch,
+roll,
 horizontal field of view). The aircraft moves on a flat ground plane; its state is (p, θ, downtrack):
 
 * ``p``: crosstrack position, metres, positive to the **left** of the centreline (X-Plane's convention in the
   NASA ULI labels; the steering law φ = −0.74 p̂ − 0.44 θ̂ steers right for positive p);
-* ``theta``: heading error, degrees, positive with the nose rotated **left** (counter-clockwise seen from above);
+* ``theta``: heading error, degrees, positive with the nose rotated **left** (counter-clockwise seen from
+  above);
 * ``downtrack``: distance from the runway-04 threshold along the runway, metres.
 
 Because pose only changes by a rotation about the vertical and a translation in the plane, each pixel's ground
-hit point is fixed in the aircraft frame: it is computed once per parameter set (`_Rays`), and rendering a state
+hit point is fixed in the aircraft frame: it is computed once per parameter set (`_Rays`), and rendering a
+state
 is a rigid motion of those points into runway coordinates (u lateral, right positive; v downtrack) followed by
-shading: asphalt with tyre-mark streaks whose density depends on v, edge lines, centreline dashes, touchdown-zone
+shading: asphalt with tyre-mark streaks whose density depends on v, edge lines, centreline dashes,
+touchdown-zone
 bars, shoulders and grass, distance haze, sky above the horizon. Each pixel is supersampled (``ss`` × ``ss``),
-the capture is rounded to uint8 and goes through exactly TinyTaxiNet's preprocessing (`preprocess.from_capture`).
+the capture is rounded to uint8 and goes through exactly TinyTaxiNet's preprocessing
+(`preprocess.from_capture`).
 
-Nuisance variation (what a generator's latent space has to learn) comes from a ``seed``: overall gain and offset,
+Nuisance variation (what a generator's latent space has to learn) comes from a ``seed``: overall gain and
+offset,
 tyre-mark strength and a second streak pattern blended in, image noise. Rendering is deterministic for a seed.
 """
 
@@ -35,14 +41,16 @@ PARAMS_RESOURCE = "renderer_params.json"
 """The fitted parameters shipped in ``verigan/data`` (see ``python -m verigan.observations.calibrate``)."""
 
 FULL_FRAME = (430.0, 240.0)
-"""(width, height) of the X-Plane frame the capture is cut from, in the 4×-reduced pixels the camera model uses."""
+"""(width, height) of the X-Plane frame the capture is cut from, in the 4×-reduced pixels the camera model
+uses."""
 
 
 @dataclass(frozen=True)
 class RendererParams:
     """Camera and scene parameters. Lengths in metres, angles in degrees, gray levels in 0–255.
 
-    The camera model is for the full X-Plane frame (`FULL_FRAME`); the capture is its rows [57.5, 240) resized to
+    The camera model is for the full X-Plane frame (`FULL_FRAME`); the capture is its rows [57.5, 240) resized
+    to
     360×200, as TinyTaxiNet's preprocessing does with a real grab.
     """
 
@@ -70,7 +78,8 @@ class RendererParams:
     """Downtrack of the start of a centreline dash, metres (the pattern repeats every ``dash_period``)."""
     shoulder_width: float = 3.0
     tdz_bars: tuple[tuple[float, float, float, float], ...] = ()
-    """Touchdown-zone / aiming-point rectangles (v_start, length, u_inner, width), mirrored about the centreline."""
+    """Touchdown-zone / aiming-point rectangles (v_start, length, u_inner, width), mirrored about the
+    centreline."""
     # gray levels
     asphalt: float = 140.0
     paint: float = 210.0
@@ -108,7 +117,8 @@ class RendererParams:
 
     @classmethod
     def from_dict(cls, values: dict, *, source: str = "renderer parameters") -> RendererParams:
-        """Build from a mapping, refusing unknown names and non-numbers (``source`` names the file in messages)."""
+        """Build from a mapping, refusing unknown names and non-numbers (``source`` names the file in
+        messages)."""
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(known))
         if unknown:
@@ -119,9 +129,13 @@ class RendererParams:
                 try:
                     clean[name] = tuple(tuple(float(x) for x in bar) for bar in value)
                 except (TypeError, ValueError):
-                    raise InputError(f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]") from None
+                    raise InputError(
+                        f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]"
+                    ) from None
                 if any(len(bar) != 4 for bar in clean[name]):
-                    raise InputError(f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]")
+                    raise InputError(
+                        f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]"
+                    )
             elif isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
                 raise InputError(f"{source}: parameter {name} = {value!r} is not a finite number")
             else:
@@ -139,7 +153,8 @@ def default_params() -> RendererParams:
 class _Rays:
     """Ground hits of each supersample in the aircraft frame, for one parameter set and one pixel region.
 
-    Sample arrays have shape (H, ss, W, ss) so that per-pixel terms (H, 1, W, 1) broadcast onto them and the box
+    Sample arrays have shape (H, ss, W, ss) so that per-pixel terms (H, 1, W, 1) broadcast onto them and the
+    box
     filter is a sum over axes 1 and 3.
     """
 
@@ -201,8 +216,45 @@ def _rays(params: RendererParams, rows: tuple[int, int], cols: tuple[int, int], 
     )
 
 
+def ground_points(params: RendererParams, rows: np.ndarray, cols: np.ndarray):
+    """Where rays through capture coordinates meet the ground, in the aircraft frame.
+
+    Arguments: continuous capture coordinates ``rows``, ``cols`` (pixel edges at integers; a pixel's centre is
+    ``r + 0.5``), any equal shapes. Returns (x forward m, y right m, hits: bool) of that shape.
+    """
+    width, height = FULL_FRAME
+    cap_w, cap_h = pp.CAPTURE_SIZE
+    top = height * pp.ROW_CUT_FRACTION
+    focal = (width / 2) / np.tan(np.radians(params.hfov) / 2)
+    right = (np.asarray(cols) * width / cap_w - width / 2) / focal
+    down = (top + np.asarray(rows) * (height - top) / cap_h - params.principal_row) / focal
+    d = np.stack([np.ones_like(right), right, down], axis=-1) @ _camera_rotation(params).T
+    hits = d[..., 2] > 1e-6
+    t = np.where(hits, params.cam_height / np.where(hits, d[..., 2], 1.0), 0.0)
+    return params.cam_forward + t * d[..., 0], params.cam_lateral + t * d[..., 1], hits
+
+
+def project(params: RendererParams, x: np.ndarray, y: np.ndarray):
+    """Capture coordinates (rows, cols, in front: bool) of ground points (x forward m, y right m, aircraft
+    frame)."""
+    width, height = FULL_FRAME
+    cap_w, cap_h = pp.CAPTURE_SIZE
+    top = height * pp.ROW_CUT_FRACTION
+    focal = (width / 2) / np.tan(np.radians(params.hfov) / 2)
+    world = np.stack(
+        [x - params.cam_forward, y - params.cam_lateral, np.full_like(x, params.cam_height)], axis=-1
+    )
+    cam = world @ _camera_rotation(params)  # rows of R^T applied: aircraft → camera (forward, right, down)
+    front = cam[..., 0] > 1e-3
+    depth = np.where(front, cam[..., 0], 1.0)
+    fx = width / 2 + focal * cam[..., 1] / depth
+    fy = params.principal_row + focal * cam[..., 2] / depth
+    return (fy - top) * cap_h / (height - top), fx * cap_w / width, front
+
+
 def _camera_rotation(params: RendererParams) -> np.ndarray:
-    """Rotation taking a camera-frame ray (forward, right, down) to the aircraft frame (forward, right, down)."""
+    """Rotation taking a camera-frame ray (forward, right, down) to the aircraft frame (forward, right,
+    down)."""
     yaw, pitch, roll = np.radians([params.cam_yaw, params.cam_pitch, params.cam_roll])
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
@@ -219,10 +271,13 @@ LATERAL_STEP = 0.01
 
 @dataclass(frozen=True)
 class _Lateral:
-    """Everything that depends on the lateral coordinate u only, tabulated on a 1 cm grid (one gather per sample).
+    """Everything that depends on the lateral coordinate u only, tabulated on a 1 cm grid (one gather per
+    sample).
 
-    ``table`` is float32 (n, 4): surface gray level (asphalt, edge-line paint, shoulder, grass), the centreline's
-    extra gray level (paint − asphalt inside the stripe, 0 elsewhere), and the two tyre-streak darkness profiles
+    ``table`` is float32 (n, 4): surface gray level (asphalt, edge-line paint, shoulder, grass), the
+    centreline's
+    extra gray level (paint − asphalt inside the stripe, 0 elsewhere), and the two tyre-streak darkness
+    profiles
     (0 off the runway). Beyond the table's ends the ground is grass.
     """
 
@@ -236,7 +291,9 @@ def _lateral(params: RendererParams) -> _Lateral:
     u = np.arange(-reach, reach + LATERAL_STEP, LATERAL_STEP)
     au = np.abs(u)
     on_runway = au < half
-    surface = np.where(on_runway, params.asphalt, np.where(au < half + params.shoulder_width, params.shoulder, params.grass))
+    surface = np.where(
+        on_runway, params.asphalt, np.where(au < half + params.shoulder_width, params.shoulder, params.grass)
+    )
     surface = np.where(on_runway & (au >= half - params.edge_line_width), params.paint, surface)
     centre = np.where(au < params.center_width / 2, params.paint - params.asphalt, 0.0)
     rng = np.random.default_rng(params.texture_seed)
@@ -246,7 +303,9 @@ def _lateral(params: RendererParams) -> _Lateral:
         centres = params.tyre_offset + rng.normal(0.0, params.tyre_spread, k)
         widths = rng.uniform(0.15, 1.2, k)
         amps = rng.uniform(0.2, 1.0, k)
-        prof = (amps[:, None] * np.exp(-0.5 * ((u[None, :] - centres[:, None]) / widths[:, None]) ** 2)).sum(0)
+        prof = (amps[:, None] * np.exp(-0.5 * ((u[None, :] - centres[:, None]) / widths[:, None]) ** 2)).sum(
+            0
+        )
         streaks.append(np.where(on_runway, 1.0 - np.exp(-prof), 0.0))  # saturates at 1 (fully dark)
     table = np.stack([surface, centre, streaks[0], streaks[1] - streaks[0]], axis=-1).astype(np.float32)
     return _Lateral(float(u[0]), np.ascontiguousarray(table))
@@ -274,7 +333,12 @@ def _nuisance(params: RendererParams, n: int, rng: np.random.Generator, n_noise:
 
 
 def _shade(
-    rays: _Rays, states: np.ndarray, params: RendererParams, nuis: _Nuisance, lateral: _Lateral, noise: np.ndarray
+    rays: _Rays,
+    states: np.ndarray,
+    params: RendererParams,
+    nuis: _Nuisance,
+    lateral: _Lateral,
+    noise: np.ndarray,
 ) -> np.ndarray:
     """Gray levels (float32 (B, H, W)) of a batch of states: shading of the supersamples, then box-averaged.
 
@@ -318,7 +382,9 @@ def _shade(
     blend = f32(0.5) + f32(0.5) * np.sin(
         v_pix * f32(2 * np.pi / params.tyre_along) + nuis.blend_phase.astype(f32).reshape(b, 1, 1, 1, 1)
     )
-    logistic = f32(1) / (f32(1) + np.exp(np.clip((v_pix - f32(params.tyre_heavy_end)) / f32(params.tyre_transition), -30, 30)))
+    logistic = f32(1) / (
+        f32(1) + np.exp(np.clip((v_pix - f32(params.tyre_heavy_end)) / f32(params.tyre_transition), -30, 30))
+    )
     density = f32(params.tyre_clean) + f32(params.tyre_heavy - params.tyre_clean) * logistic
     density *= nuis.tyre.astype(f32).reshape(b, 1, 1, 1, 1)
     darkness = streak_d * blend
@@ -384,14 +450,18 @@ def _render(states, seed, params, ss, rows, cols, batch, progress, finish: Calla
     h, w = rows[1] - rows[0], cols[1] - cols[0]
     lateral = _lateral(params)
     cap_w, cap_h = pp.CAPTURE_SIZE
-    noise = np.random.default_rng(params.texture_seed + 1).standard_normal((8, cap_h, cap_w)).astype(np.float32)
+    noise = (
+        np.random.default_rng(params.texture_seed + 1).standard_normal((8, cap_h, cap_w)).astype(np.float32)
+    )
     n = states.shape[0]
     nuis = _nuisance(params, n, rng, noise.shape[0])
     outputs = []
     for start in range(0, n, batch):
         stop = min(start + batch, n)
         part = _Nuisance(*(getattr(nuis, f.name)[start:stop] for f in fields(_Nuisance)))
-        gray = np.concatenate([_shade(r, states[start:stop], params, part, lateral, noise) for r in bands], axis=1)
+        gray = np.concatenate(
+            [_shade(r, states[start:stop], params, part, lateral, noise) for r in bands], axis=1
+        )
         outputs.append(finish(np.clip(np.rint(gray), 0, 255).astype(np.uint8)))
         if progress is not None:
             progress(stop, n)
@@ -401,30 +471,44 @@ def _render(states, seed, params, ss, rows, cols, batch, progress, finish: Calla
 
 
 def render_capture(
-    states, *, seed: int | np.random.Generator | None = 0, params: RendererParams | None = None, ss: int = 2,
+    states,
+    *,
+    seed: int | np.random.Generator | None = 0,
+    params: RendererParams | None = None,
+    ss: int = 2,
     progress: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
     """The full 360×200 grayscale captures of states (for figures and for `preprocess.from_capture`).
 
-    Arguments: ``states`` (N, 3) rows (p m, θ deg, downtrack m); ``seed`` for the nuisance variation; ``params``
-    (default: the calibrated `default_params`); ``ss`` supersamples per pixel side. Returns uint8 (N, 200, 360).
+    Arguments: ``states`` (N, 3) rows (p m, θ deg, downtrack m); ``seed`` for the nuisance variation;
+    ``params``
+    (default: the calibrated `default_params`); ``ss`` supersamples per pixel side. Returns uint8 (N, 200,
+    360).
     """
     cap_w, cap_h = pp.CAPTURE_SIZE
     return _render(states, seed, params, ss, (0, cap_h), (0, cap_w), 32, progress, lambda g: g)
 
 
 def render(
-    states, *, seed: int | np.random.Generator | None = 0, params: RendererParams | None = None, ss: int = 2,
-    batch: int = 64, progress: Callable[[int, int], None] | None = None,
+    states,
+    *,
+    seed: int | np.random.Generator | None = 0,
+    params: RendererParams | None = None,
+    ss: int = 2,
+    batch: int = 64,
+    progress: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
     """TinyTaxiNet observations of states: render, then TinyTaxiNet's preprocessing.
 
     Arguments: ``states`` (N, 3) rows (p m, θ deg, downtrack m); ``seed`` (int or Generator) for the nuisance
-    variation — the result is deterministic for a seed and does not depend on ``batch``; ``params`` (default: the
-    calibrated `default_params`); ``ss`` supersamples per pixel side; ``progress(done, total)`` is called after
+    variation — the result is deterministic for a seed and does not depend on ``batch``; ``params`` (default:
+    the
+    calibrated `default_params`); ``ss`` supersamples per pixel side; ``progress(done, total)`` is called
+    after
     each batch. Returns float32 (N, 8, 16) in [0, 1].
 
-    Only the capture pixels inside TinyTaxiNet's crop are rendered: the crop discards the others, so the result
+    Only the capture pixels inside TinyTaxiNet's crop are rendered: the crop discards the others, so the
+    result
     equals ``preprocess.from_capture(render_capture(...))`` for the same seed.
     """
     left, top, right, bottom = pp.CROP_BOX
