@@ -152,3 +152,31 @@ def test_selection_order_and_bounds_intersection():
 
     with pytest.raises(ProblemError, match="disjoint from its parent's"):
         refine.refine_round(table, safe, net, control_bounds_fn=wrong, max_cells=2)
+
+
+def test_refine_round_with_the_verifier_on_the_published_network(rng):
+    from tests._shared import published
+    from verigan.networks.nnet import load_nnet
+    from verigan.reach.cells import ControlTable, Grid
+
+    path = published("full_mlp_supervised.nnet")
+    try:
+        from verigan.optimize import control_bounds
+    except ImportError:
+        pytest.skip("verigan.optimize.control_bounds is not available yet")
+    net = load_nnet(path, normalization="ignore", input_scale=(1, 1, 6.366468343804353, 17.248858791583547))
+    net = net.then_affine(np.array([[-0.74, -0.44]]))
+    g = Grid(np.array([0.0, 0.5]), np.array([2.0, 3.0]))
+    part = Partition.from_grid(g)
+    nan = np.full(1, np.nan)
+    table = ControlTable(part, nan, nan, nan, nan, np.zeros(1, dtype=bool))
+    step = refine.refine_round(
+        table, np.zeros(1, dtype=bool), net, control_bounds_fn=control_bounds, tol=0.05, max_splits=200
+    )
+    sub = step.table
+    assert step.verified == 4 and np.isfinite(sub.phi_min).all() and (sub.phi_min <= sub.phi_max).all()
+    for c in range(4):
+        z = rng.uniform(-0.8, 0.8, (500, 2))
+        s = rng.uniform(sub.partition.lower[c], sub.partition.upper[c], (500, 2))
+        phi = net.evaluate(np.concatenate([z, s], axis=1))[:, 0]
+        assert (phi >= sub.phi_min[c]).all() and (phi <= sub.phi_max[c]).all()
