@@ -25,10 +25,14 @@ def test_controller_gan_distill_chain(tmp_path, data_file):
     controller = load_nnet(tmp_path / "c" / "controller.nnet")
     assert controller.layer_sizes == (128, 8, 8, 8, 2)
     x = np.random.default_rng(0).uniform(0, 1, (4, 128))
-    assert np.allclose(load_onnx(tmp_path / "c" / "controller.onnx").evaluate(x), controller.evaluate(x), atol=1e-4)
+    assert np.allclose(
+        load_onnx(tmp_path / "c" / "controller.onnx").evaluate(x), controller.evaluate(x), atol=1e-4
+    )
     record = json.loads((tmp_path / "c" / "record.json").read_text())
     assert record["seed"] == 0 and record["profile"] == "smoke" and record["data"]["n"] == 48
-    assert record["command"].startswith("verigan train controller ") and "--profile smoke" in record["command"]
+    assert (
+        record["command"].startswith("verigan train controller ") and "--profile smoke" in record["command"]
+    )
     assert set(record["files"]) == {"controller.nnet", "controller.onnx"}
     assert record["code_version"]
 
@@ -37,7 +41,17 @@ def test_controller_gan_distill_chain(tmp_path, data_file):
 
     for mode in ("supervised", "adversarial"):
         out = tmp_path / mode
-        args = ["distill", "--data", str(data_file), "--gan", str(tmp_path / "g"), "--out", str(out), "--mode", mode]
+        args = [
+            "distill",
+            "--data",
+            str(data_file),
+            "--gan",
+            str(tmp_path / "g"),
+            "--out",
+            str(out),
+            "--mode",
+            mode,
+        ]
         assert _train(*args) == 0
         generator = load_nnet(out / f"generator_{mode}.nnet")
         assert generator.n_inputs == 4 and generator.n_outputs == 128
@@ -58,6 +72,14 @@ def test_resume_from_another_stage_is_refused(tmp_path, data_file, capsys):
 
 
 def test_distill_needs_a_trained_gan(tmp_path, data_file, capsys):
-    args = ["distill", "--data", str(data_file), "--gan", str(tmp_path / "nogan"), "--out", str(tmp_path / "o")]
+    args = [
+        "distill",
+        "--data",
+        str(data_file),
+        "--gan",
+        str(tmp_path / "nogan"),
+        "--out",
+        str(tmp_path / "o"),
+    ]
     assert _train(*args) == 2
     assert "no trained GAN" in capsys.readouterr().err

@@ -107,7 +107,9 @@ def test_save_and_load(tmp_path, data):
     z, s = torch.rand(3, 2), torch.rand(3, 2)
     with torch.no_grad():
         assert torch.equal(back.generator(z, s), result.generator(z, s))
-        assert torch.equal(back.discriminator(back.generator(z, s), s), result.discriminator(result.generator(z, s), s))
+        assert torch.equal(
+            back.discriminator(back.generator(z, s), s), result.discriminator(result.generator(z, s), s)
+        )
     assert back.config == result.config
     with pytest.raises(InputError, match="no trained GAN"):
         load_gan(tmp_path / "elsewhere")

@@ -32,7 +32,10 @@ def test_read_training_data_accepts_julia_orientation(tmp_path):
     [
         ({"X_train": np.zeros((4, 3))}, "no dataset y_train"),
         ({"X_train": np.zeros((4, 3)), "y_train": np.zeros((4, 8, 8))}, r"expected \(4, 8, 16\)"),
-        ({"X_train": np.zeros((4, 3)), "y_train": np.full((4, 8, 16), 255.0)}, r"expected images in \[0, 1\]"),
+        (
+            {"X_train": np.zeros((4, 3)), "y_train": np.full((4, 8, 16), 255.0)},
+            r"expected images in \[0, 1\]",
+        ),
         ({"X_train": np.full((4, 3), np.nan), "y_train": np.zeros((4, 8, 16))}, "NaN"),
     ],
 )
@@ -79,7 +82,9 @@ def test_check_resume_refuses_other_settings():
     with pytest.raises(StoreError, match="other settings"):
         check_resume({**ok, "seed": 2}, kind="controller", config=ControllerConfig(), seed=1, where=None)
     with pytest.raises(StoreError, match="is for 'gan'"):
-        check_resume({**ok, "kind": "gan", "seed": 1}, kind="controller", config=ControllerConfig(), seed=1, where=None)
+        check_resume(
+            {**ok, "kind": "gan", "seed": 1}, kind="controller", config=ControllerConfig(), seed=1, where=None
+        )
 
 
 def test_mlp_is_orthogonal_and_exports_exactly():

@@ -11,6 +11,7 @@ import hashlib
 import json
 import platform
 import subprocess
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -20,9 +21,13 @@ from verigan.learning.profiles import PROFILES
 
 
 def _common(f):
-    f = click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="torch threads.")(f)
+    f = click.option(
+        "--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="torch threads."
+    )(f)
     f = click.option("--resume", is_flag=True, help="Continue from the checkpoint in --out.")(f)
-    f = click.option("--seed", type=int, default=0, show_default=True, help="Seed of weights, batches, latents.")(f)
+    f = click.option(
+        "--seed", type=int, default=0, show_default=True, help="Seed of weights, batches, latents."
+    )(f)
     f = click.option(
         "--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder."
     )(f)
@@ -52,7 +57,13 @@ def cli():
 @_common
 def controller(profile, data, out, seed, resume, threads):
     """Train TinyTaxiNet (128 -> 16 -> 8 -> 8 -> 2) on rendered images; export NNet and ONNX."""
-    from verigan.learning import RunDirectory, controller_mae, get_profile, read_training_data, train_controller
+    from verigan.learning import (
+        RunDirectory,
+        controller_mae,
+        get_profile,
+        read_training_data,
+        train_controller,
+    )
     from verigan.networks import save_nnet, save_onnx
 
     _threads(threads)
@@ -62,8 +73,11 @@ def controller(profile, data, out, seed, resume, threads):
     with _Progress() as progress:
         result = train_controller(training, config, seed=seed, run=run, resume=resume, progress=progress)
     nnet_file, onnx_file = run.path / "controller.nnet", run.path / "controller.onnx"
-    save_nnet(result.network, nnet_file, comment="verigan TinyTaxiNet controller: image in [0,1] (8x16 row-major)"
-              " -> (p m, theta deg)")
+    save_nnet(
+        result.network,
+        nnet_file,
+        comment="verigan TinyTaxiNet controller: image in [0,1] (8x16 row-major) -> (p m, theta deg)",
+    )
     save_onnx(result.network, onnx_file)
     mae = controller_mae(result.network, training)
     _write_record(
@@ -80,7 +94,11 @@ def controller(profile, data, out, seed, resume, threads):
             "output": "(p m, theta deg)",
             "nnet_header": "identity normalisation, input domain [0, 1]^128: load with normalization apply",
         },
-        results={"final_loss": result.history[-1]["loss"], "train_mae_p_m": mae[0], "train_mae_theta_deg": mae[1]},
+        results={
+            "final_loss": result.history[-1]["loss"],
+            "train_mae_p_m": mae[0],
+            "train_mae_theta_deg": mae[1],
+        },
     )
     click.echo(f"wrote {nnet_file}, {onnx_file}; training MAE p {mae[0]:.3f} m, theta {mae[1]:.3f} deg")
 
@@ -110,7 +128,8 @@ def gan(profile, data, out, seed, resume, threads):
         n_data=len(training),
         files=[gan_file],
         conventions={
-            "generator": "G(z, s): z in [-1, 1]^2, s = (p m, theta deg), scaled by 1/sigma inside; output in [-1, 1]",
+            "generator": "G(z, s): z in [-1, 1]^2, s = (p m, theta deg), scaled by 1/sigma inside; "
+            "output in [-1, 1]",
             "state_std": list(_state_std()),
         },
         results={"final": result.history[-1] if result.history else {}},
@@ -185,14 +204,19 @@ def _threads(n: int) -> None:
 
 
 def code_version() -> str:
-    """The git commit of the checkout verigan runs from (``-dirty`` with uncommitted changes), or "unknown"."""
+    """The git commit of the checkout verigan runs from (``-dirty`` with uncommitted changes), or
+    "unknown"."""
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "src"], cwd=here, capture_output=True, text=True, timeout=10
+            ["git", "status", "--porcelain", "--", "src"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -250,14 +274,18 @@ class _Progress:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+        console = Console(stderr=True)
+        self._lines = not console.is_terminal  # in a log file: one plain line per epoch instead of a bar
+        self._start = time.perf_counter()
         self._progress = Progress(
             TextColumn("{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
             TimeRemainingColumn(),
             TextColumn("{task.fields[info]}"),
-            console=Console(stderr=True),
+            console=console,
             transient=False,
+            disable=self._lines,
         )
         self._progress.__enter__()
         self._tasks = {}
@@ -267,6 +295,10 @@ class _Progress:
         if stage not in self._tasks:
             self._tasks[stage] = self._progress.add_task(stage, total=total, info="")
         text = "  ".join(f"{k} {v:.4g}" for k, v in info.items())
+        if self._lines:
+            click.echo(
+                f"{stage} {done}/{total}  {text}  ({time.perf_counter() - self._start:.0f} s)", err=True
+            )
         self._progress.update(self._tasks[stage], completed=done, info=text)
 
     def __exit__(self, *exc):

@@ -35,7 +35,9 @@ class TrainingData:
 
     def __post_init__(self):
         if self.states.ndim != 2 or self.states.shape[1] < 2:
-            raise InputError(f"states must be (N, 3) rows (p, theta, downtrack), got shape {self.states.shape}")
+            raise InputError(
+                f"states must be (N, 3) rows (p, theta, downtrack), got shape {self.states.shape}"
+            )
         if self.images.shape[1:] != (8, 16) or self.images.shape[0] != self.states.shape[0]:
             raise InputError(
                 f"images must be (N, 8, 16) with N = {self.states.shape[0]} states, got {self.images.shape}"
@@ -69,7 +71,9 @@ def read_training_data(path) -> TrainingData:
     if images.ndim == 2 and images.shape[1] == 128:
         images = images.reshape(-1, 8, 16)
     if states.ndim != 2 or states.shape[1] != 3:
-        raise InputError(f"{path}: X_train has shape {states.shape}, expected (N, 3) rows (p, theta, downtrack)")
+        raise InputError(
+            f"{path}: X_train has shape {states.shape}, expected (N, 3) rows (p, theta, downtrack)"
+        )
     if images.shape != (states.shape[0], 8, 16):
         raise InputError(f"{path}: y_train has shape {images.shape}, expected ({states.shape[0]}, 8, 16)")
     if not (np.isfinite(states).all() and np.isfinite(images).all()):
@@ -212,7 +216,8 @@ def train_loop(
     ``state`` names the modules and optimizers whose ``state_dict`` make up a checkpoint, together with the
     random ``generator``; restoring all of them continues the run exactly where it stopped, so a resumed run
     gives the same weights as an uninterrupted one (same machine, same thread count). ``after(epoch)`` runs
-    after each checkpoint (sample grids); ``progress(kind, done, total, info)`` last, so a callback that raises
+    after each checkpoint (sample grids); ``progress(kind, done, total, info)`` last, so a callback
+    that raises
     leaves a complete checkpoint behind.
     """
     start, history = 0, []

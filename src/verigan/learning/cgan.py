@@ -132,7 +132,8 @@ def build_gan(config: GanConfig, *, seed: int) -> tuple[Generator, Discriminator
     """G and D with orthogonal weights; the seed also fixes spectral normalisation's initial vectors."""
     generator = torch.Generator().manual_seed(seed)
     with torch.random.fork_rng(devices=[]):
-        # nn defaults and spectral_norm's first vectors come from the global generator: seed it, then restore it
+        # nn defaults and spectral_norm's first vectors come from the global generator: seed it,
+        # then restore it
         torch.manual_seed(seed)
         g = Generator(config.g_channels, generator=generator)
         d = Discriminator(config.d_width, generator=generator)
@@ -189,12 +190,13 @@ def train_gan(
 
     Each step trains D on a real batch and on G(z, s) with the batch's own states, then G against D;
     z ~ U[−1, 1]² from one ``torch.Generator`` seeded by ``seed``, which also orders the batches. Checkpoints
-    go to ``run`` each epoch, with a sample grid every ``config.grid_every`` epochs (rows: states, columns: z).
+    go to ``run`` each epoch, with a sample grid every ``config.grid_every`` epochs (rows: states,
+    columns: z).
     """
     g, d = build_gan(config, seed=seed)
     generator = torch.Generator().manual_seed(seed + 2)
     opt_g = torch.optim.Adam(g.parameters(), lr=config.lr, betas=config.betas)
-    opt_d = torch.optim.Adam(d.parameters(), lr=config.lr, betas=config.betas)
+    opt_d = torch.optim.Adam(d.parameters(), lr=config.d_lr or config.lr, betas=config.betas)
     x_all = torch.tensor(data.images * 2 - 1, dtype=torch.float32)
     s_all = torch.tensor(data.states[:, :2], dtype=torch.float32)
 

@@ -3,15 +3,19 @@
 Two ways to train the same MLP (4 → 256×4 → 128, ReLU), as in the paper:
 
 * supervised — distil the conditional DCGAN: minimise mean |G_DCGAN(z, s) − G_MLP(z, s)| − λ·D(G_MLP(z, s), s)
-  (mean over pixels and batch, D the pretrained discriminator's logit, frozen; λ = 7e-3), z ~ U[−1, 1]² and s
-  uniform on the state box. Teacher outputs are computed once into a cache, so the DCGAN's forward pass is not
-  paid at every step.
+  (mean over pixels and batch; D the pretrained discriminator's probability σ(logit), frozen; λ = 7e-3),
+  z ~ U[−1, 1]² and s uniform on the state box. D is the probability, not the logit: the logit is unbounded,
+  and pushing the MLP's (unbounded) output far from every image raises it faster than the L1 term grows, so
+  training diverges. Teacher outputs are computed once into a cache: the DCGAN's forward pass is not paid at
+  every step.
 * adversarial — train the MLP as a GAN generator against a copy of the pretrained discriminator.
 
 The exported `Network` takes physical inputs (z1, z2, p m, θ deg): the state scaling is its input transform
-(input_scale (1, 1, σ_p, σ_θ)) and its domain is [−1, 1]² × [−11, 11] × [−30, 30], so an NNet written from it loads
+(input_scale (1, 1, σ_p, σ_θ)) and its domain is [−1, 1]² × [−11, 11] × [−30, 30], so an NNet
+written from it loads
 correctly with standard ``apply`` normalisation — and, since its means are 0, equally with ``ignore`` plus
-``--input-scale 1 1 σ_p σ_θ``. Output: g ∈ [−1, 1]-convention pixels (8×16 row-major); the controller's image is
+``--input-scale 1 1 σ_p σ_θ``. Output: g ∈ [−1, 1]-convention pixels (8×16 row-major); the
+controller's image is
 (g + 1)/2.
 """
 
@@ -35,7 +39,14 @@ from verigan.learning._training import (
     train_loop,
 )
 from verigan.learning.cgan import GanResult, copy_discriminator, gan_step
-from verigan.learning.profiles import LATENT_DIM, STATE_LOWER, STATE_STD, STATE_UPPER, DistillConfig, GanConfig
+from verigan.learning.profiles import (
+    LATENT_DIM,
+    STATE_LOWER,
+    STATE_STD,
+    STATE_UPPER,
+    DistillConfig,
+    GanConfig,
+)
 from verigan.networks import Network
 
 MODES = ("supervised", "adversarial")
@@ -44,7 +55,8 @@ _STD = torch.tensor(STATE_STD, dtype=torch.float32)
 
 @dataclass(frozen=True)
 class DistillResult:
-    """A trained MLP generator: the torch model (normalised inputs), its exported `Network`, per-epoch losses."""
+    """A trained MLP generator: the torch model (normalised inputs), its exported `Network`,
+    per-epoch losses."""
 
     model: nn.Sequential
     network: Network
@@ -83,7 +95,9 @@ def teacher_cache(gan: GanResult, n: int, generator: torch.Generator, *, chunk: 
     g = gan.generator
     g.eval()
     with torch.no_grad():
-        images = torch.cat([g(z[i : i + chunk], s[i : i + chunk]).reshape(-1, 128) for i in range(0, n, chunk)])
+        images = torch.cat(
+            [g(z[i : i + chunk], s[i : i + chunk]).reshape(-1, 128) for i in range(0, n, chunk)]
+        )
     return z, s, images
 
 
@@ -102,8 +116,10 @@ def distill(
 
     Arguments:
         gan: the trained DCGAN (teacher generator and discriminator).
-        config: MLP widths, steps (supervised) or epochs (adversarial), batch size, learning rates, λ, cache size.
-        mode: ``"supervised"`` (teacher L1 − λ·D) or ``"adversarial"`` (GAN training against a copy of D; needs
+        config: MLP widths, steps (supervised) or epochs (adversarial), batch size, learning rates,
+        λ, cache size.
+        mode: ``"supervised"`` (teacher L1 − λ·D) or ``"adversarial"`` (GAN training against a copy
+        of D; needs
             ``data``, the real images).
         seed: seeds the MLP's initial weights, the cache and the batches.
         run, resume, progress: as in `verigan.learning.controller.train_controller`; the supervised mode
@@ -148,13 +164,13 @@ def _supervised(gan, model, config, seed, generator, run, resume, progress):
             idx = torch.randint(config.cache_size, (config.batch_size,), generator=generator)
             out = model(cache_x[idx])
             l1 = torch.mean(torch.abs(out - cache_y[idx]))
-            d_term = torch.mean(d(out.reshape(-1, 8, 16), cache_s[idx]))
+            d_term = torch.mean(torch.sigmoid(d(out.reshape(-1, 8, 16), cache_s[idx])))
             loss = l1 - config.lam * d_term
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             l1_sum, d_sum = l1_sum + float(l1.detach()), d_sum + float(d_term.detach())
-        return {"l1": l1_sum / max(n_steps, 1), "d_logit": d_sum / max(n_steps, 1)}
+        return {"l1": l1_sum / max(n_steps, 1), "d_prob": d_sum / max(n_steps, 1)}
 
     return train_loop(
         kind="distill-supervised",
@@ -189,7 +205,15 @@ def _adversarial(gan, model, config, data, seed, generator, run, resume, progres
         d_sum, g_sum, count = 0.0, 0.0, 0
         for idx in batches(len(data), config.batch_size, generator):
             dl, gl = gan_step(
-                model, d, opt_g, opt_d, x_all[idx], s_all[idx], generator, orthogonal_reg=reg, g_input=mlp_inputs
+                model,
+                d,
+                opt_g,
+                opt_d,
+                x_all[idx],
+                s_all[idx],
+                generator,
+                orthogonal_reg=reg,
+                g_input=mlp_inputs,
             )
             d_sum, g_sum, count = d_sum + dl, g_sum + gl, count + 1
         return {"d_loss": d_sum / max(count, 1), "g_loss": g_sum / max(count, 1)}

@@ -1,8 +1,11 @@
 """Training profiles: the sizes, epochs and learning rates of each training stage, as frozen data.
 
-``paper`` follows Table I of Katz et al. (DASC 2021): 10,000 examples, batch 256, learning rate 7e-4, 750 epochs of
-the full-width conditional DCGAN — meant for a GPU. ``cpu`` scales widths and epochs so that the controller, the
-GAN and both MLP distillations finish in well under 45 minutes on a 2-core CPU (see `PROFILES` for the measured
+``paper`` follows Table I of Katz et al. (DASC 2021): 10,000 examples, batch 256, learning rate
+7e-4, 750 epochs of
+the full-width conditional DCGAN — meant for a GPU. ``cpu`` scales widths and epochs so that the
+controller, the
+GAN and both MLP distillations finish in well under 45 minutes on a 2-core CPU (see `PROFILES` for
+the measured
 trade-off). ``smoke`` is a seconds-long run of the whole chain with tiny widths, for tests and quick checks.
 """
 
@@ -13,7 +16,8 @@ from dataclasses import dataclass, field, replace
 from verigan._errors import InputError
 
 STATE_STD = (6.366468343804353, 17.248858791583547)
-"""(σ_p m, σ_θ deg): std of U[−11, 11] and U[−30, 30] (approx.); generator state inputs are divided by these."""
+"""(σ_p m, σ_θ deg): std of U[−11, 11] and U[−30, 30] (approx.); generator state inputs are divided
+by these."""
 
 STATE_LOWER = (-11.0, -30.0)
 STATE_UPPER = (11.0, 30.0)
@@ -38,12 +42,14 @@ class GanConfig:
     """Conditional DCGAN training (binary cross-entropy, Adam(β = 0.5, 0.99), orthogonal regulariser on G).
 
     ``g_channels`` is the channel count of the 2×1 map the generator starts from (paper: 512 = 16 latent + 496
-    state); ``d_width`` the first discriminator width (paper: 64, doubling to 512).
+    state); ``d_width`` the first discriminator width (paper: 64, doubling to 512). ``d_lr`` is the
+    discriminator's learning rate (``None``: the same as ``lr``).
     """
 
     epochs: int = 750
     batch_size: int = 256
     lr: float = 7e-4
+    d_lr: float | None = None
     betas: tuple[float, float] = (0.5, 0.99)
     g_channels: int = 512
     d_width: int = 64
@@ -56,7 +62,8 @@ class DistillConfig:
     """MLP generator training from the DCGAN: supervised (L1 to cached teacher − λ·D) or adversarial.
 
     Supervised: ``steps`` Adam steps at ``lr`` on minibatches of a cache of ``cache_size`` teacher outputs
-    G_DCGAN(z, s) with z ~ U[−1, 1]², s ~ U(state box). Adversarial: ``adversarial_epochs`` GAN epochs over the
+    G_DCGAN(z, s) with z ~ U[−1, 1]², s ~ U(state box). Adversarial: ``adversarial_epochs`` GAN
+    epochs over the
     data against a copy of the pretrained discriminator.
     """
 
@@ -88,7 +95,8 @@ PROFILES: dict[str, Profile] = {
         gan=GanConfig(epochs=750, batch_size=256, lr=7e-4, g_channels=512, d_width=64),
         distill=DistillConfig(steps=60000, cache_size=1_000_000, adversarial_epochs=750),
     ),
-    # Measured on the 2-core CPU (see learning/README text in the report): the GAN is the cost; 128 channels and
+    # Measured on the 2-core CPU (see learning/README text in the report): the GAN is the cost; 128
+    # channels and
     # d_width 16 keep a 10,000-image epoch near 4 s.
     "cpu": Profile(
         "cpu",
@@ -103,7 +111,12 @@ PROFILES: dict[str, Profile] = {
         controller=ControllerConfig(epochs=3, batch_size=32, lr=3e-3, hidden=(8, 8, 8)),
         gan=GanConfig(epochs=2, batch_size=16, lr=7e-4, g_channels=32, d_width=4, grid_every=1),
         distill=DistillConfig(
-            hidden=(16, 16), steps=20, batch_size=16, cache_size=256, checkpoint_every=10, adversarial_epochs=2
+            hidden=(16, 16),
+            steps=20,
+            batch_size=16,
+            cache_size=256,
+            checkpoint_every=10,
+            adversarial_epochs=2,
         ),
     ),
 }
