@@ -99,6 +99,19 @@ def test_reach_bad_bounds_file(tmp_path, capsys, extra, message):
     assert len(err.strip().splitlines()) <= 2 and not (tmp_path / "r.npz").exists()
 
 
+def test_reach_reports_unknown_cells(tmp_path, capsys):
+    g = grid(p=(-11, 11, 16), theta=(-30, 30, 16))
+    t = linear_table(g, widen=1.0)
+    lo = t.phi_min.reshape(g.shape).copy()
+    lo[8, 8] = np.nan
+    path = write_bounds(tmp_path / "b.npz", g, lo, t.phi_max.reshape(g.shape))
+    out = tmp_path / "r.npz"
+    assert main(["reach", "--bounds", str(path), "--out", str(out), "--no-figures"]) == 0
+    assert "note: 1 cells have no control bounds (NaN)" in capsys.readouterr().out
+    with np.load(out) as d:
+        assert not d["safe"][8, 8] and d["failing"][8, 8]
+
+
 def test_reach_refusals(tmp_path, bounds, capsys):
     path, _ = bounds
     corrupt = tmp_path / "corrupt.npz"

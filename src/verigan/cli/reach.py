@@ -190,6 +190,9 @@ def cli(
         click.echo(f"P2          converged at step {t} ({int(r2.reach[t].sum())} cells)  [{t_p2:.2f} s]")
     else:
         click.echo(f"P2          not converged within {max_steps} steps  [{t_p2:.2f} s]")
+    n_unknown = int(graph.unknown.sum())
+    if n_unknown:
+        click.echo(f"note: {n_unknown} cells have no control bounds (NaN): P1 counts them as failing")
     if r2.left_grid.any():
         click.echo(
             f"note: from step {int(np.argmax(r2.left_grid))} successor boxes reach past the grid "
