@@ -1,19 +1,24 @@
-"""Fit the renderer's free camera and scene parameters to real X-Plane frames.
+"""Fit the renderer's free camera and scene parameters to real X-Plane frames, in two stages.
 
-Objective: the mean squared difference between the real 8×16 TinyTaxiNet inputs and the renders at the same
-labelled states (p, θ, downtrack), with the per-image nuisance switched off (gain, offset and tyre-strength
-spread 0; the image-noise texture kept at its level, since it shifts the brightest-16 block means) and one
-fixed
-seed, so that the objective is a deterministic function of the parameters. Optimiser: scipy's Nelder–Mead
-(adaptive) on the parameters in `FREE`, each scaled by a typical step, in two rounds.
+1. **Geometry from the paint** (`fit_geometry`): the camera (lateral and forward offset, height, yaw, pitch,
+   roll, field of view) and the runway width. Objective `geometry_error`: a symmetric, capped distance in
+   pixels between the real frames' bright paint pixels (`paint_mask`) and the modelled edge lines and
+   centreline at the labelled states. Line positions pin the geometry far better than 8×16 blocks do.
+2. **Appearance** (`fit_appearance`): gray levels, centreline width and phase, haze, tyre-mark strength and
+   spread, image noise. Objective `pixel_error`: the mean squared difference between the real 8×16
+   TinyTaxiNet inputs and the renders at the same labelled states, with the per-image nuisance off (gain,
+   offset and tyre-strength spread 0; the noise texture kept, since it shifts the brightest-16 block means)
+   and one fixed seed, so that the objective is a deterministic function of the parameters.
+
+Optimiser for both: scipy's Nelder–Mead (adaptive), each parameter scaled by a typical step
+(`GEOMETRY`, `APPEARANCE`), the initial simplex one step along each. Nelder–Mead only refines: start it from
+a measured camera (``scripts/calibrate_renderer.py`` does, and documents the measurement).
 
 Held-out check: the frames are split by trajectory — ``..._clear_1_*`` fits, ``..._clear_2_*`` is only
-reported —
-so the fit is not judged on the images it saw.
+reported — so the fit is not judged on the images it saw.
 
-Run as ``python -m verigan.observations.calibrate ../shared/xplane/smaller_ims --out
-src/verigan/data/renderer_params.json``
-(a few minutes on 2 cores; use ``nice``). This module is a script at the edge: it reads files and prints.
+``python -m verigan.observations.calibrate FOLDER --start START.json --out PARAMS.json`` runs both stages (a
+few minutes on 2 cores; use ``nice``). The `main` here is a script at the edge: it reads files and prints.
 """
 
 from __future__ import annotations
@@ -185,7 +190,11 @@ def fit_appearance(states, images, start, *, maxiter=400, log=print) -> render.R
 
 
 def evaluate(params, states, images, network=None) -> dict:
-    """Pixel error (mean absolute, 8×16) and, given TinyTaxiNet, its MAE on real and rendered images."""
+    """Pixel error (mean absolute, 8×16) and, given TinyTaxiNet, its MAE on the real and rendered images.
+
+    ``network`` is anything with ``evaluate((N, 128)) → (N, 2)`` (p̂ m, θ̂ deg); observations imports no
+    network.
+    """
     rendered = render.render(states, seed=FIT_SEED, params=params)
     out = {"pixel_mae": float(np.mean(np.abs(rendered - images)))}
     if network is not None:
@@ -216,7 +225,6 @@ def main(argv=None) -> None:
         "--skip-geometry", action="store_true", help="keep the start's camera and runway width"
     )
     parser.add_argument("--maxiter", type=int, default=600)
-    parser.add_argument("--network", type=Path, default=None, help="TinyTaxiNet.nnet, to report its MAE")
     args = parser.parse_args(argv)
 
     captures, states = datasets.read_xplane_captures(args.folder)
@@ -226,11 +234,6 @@ def main(argv=None) -> None:
         params = render.RendererParams.from_dict(json.loads(args.start.read_text()), source=str(args.start))
     else:
         params = render.RendererParams()
-    network = None
-    if args.network is not None:
-        from verigan.networks import load_nnet  # only for the report
-
-        network = load_nnet(args.network, normalization="ignore")
     t0 = time.time()
     if not args.skip_geometry:
         params = fit_geometry(states[fit_rows], captures[fit_rows], params, maxiter=args.maxiter)
@@ -243,7 +246,7 @@ def main(argv=None) -> None:
         f"({time.time() - t0:.0f} s)"
     )
     for name, rows in (("fit (run 1)", fit_rows), ("held out (run 2)", ~fit_rows)):
-        report = evaluate(params, states[rows], images[rows], network)
+        report = evaluate(params, states[rows], images[rows])
         print(f"{name}: " + ", ".join(f"{k} {v:.4f}" for k, v in report.items()))
     args.out.write_text(json.dumps(asdict(params), indent=2) + "\n")
     print(f"wrote {args.out}")
