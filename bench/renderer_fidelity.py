@@ -7,7 +7,7 @@ their labelled states, and the mean absolute 8×16 pixel difference real vs rend
 renders over the paper's state range (p ∈ [−11, 11] m, θ ∈ [−30, 30]°, downtrack ∈ [322, 522] m) per |θ| band;
 then the render throughput. Writes a contact sheet PNG (real capture | render | real 8×16 | rendered 8×16).
 
-    .venv/bin/python bench/renderer_fidelity.py [--n-range 2000] [--n-speed 1000] [--sheet fidelity.png]
+    .venv/bin/python bench/renderer_fidelity.py [--n-range 2000] [--n-speed 1000] [--seeds 5] [--sheet F.png]
 """
 
 from __future__ import annotations
@@ -52,6 +52,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-range", type=int, default=2000, help="renders over the paper's state range")
     parser.add_argument("--n-speed", type=int, default=1000, help="renders timed for the throughput")
+    parser.add_argument(
+        "--seeds", type=int, default=5, help="nuisance seeds for the renders at labelled states"
+    )
     parser.add_argument("--sheet", type=Path, default=Path("renderer_fidelity.png"), help="contact sheet PNG")
     args = parser.parse_args(argv)
     folder = SHARED / "xplane" / "smaller_ims"
@@ -67,23 +70,25 @@ def main(argv=None):
     with open(folder / "labels.csv") as f:
         names = [row["image_filename"] for row in csv.DictReader(f)]
     fit_rows = calibrate.split_by_run(folder)
-    rendered = render.render(states, seed=0, params=params)
+    seeds = range(args.seeds)
+    renders = [render.render(states, seed=seed, params=params) for seed in seeds]
+    rendered = renders[0]
 
     print("TinyTaxiNet (published, X-Plane-trained) on real frames vs renders at the same labelled states")
+    print(f"(renders: mean over {args.seeds} nuisance seeds, ± their standard deviation)")
     print(
-        f"{'frames':<22}{'n':>4}  {'real p':>8} {'real θ':>8}  {'render p':>9} {'render θ':>9}  "
+        f"{'frames':<22}{'n':>4}  {'real p':>7} {'real θ':>7}  {'render p':>13} {'render θ':>13}  "
         f"{'ratio p':>7} {'ratio θ':>7}  {'|pixel diff|':>12}"
     )
-    for name, rows in (
-        ("calibration (run 1)", fit_rows),
-        ("held out (run 2)", ~fit_rows),
-        ("all", np.ones_like(fit_rows)),
-    ):
+    all_rows = np.ones_like(fit_rows)
+    for name, rows in (("calibration (run 1)", fit_rows), ("held out (run 2)", ~fit_rows), ("all", all_rows)):
         rp, rt = mae(net, images[rows], states[rows])
-        gp, gt = mae(net, rendered[rows], states[rows])
-        pix = np.mean(np.abs(rendered[rows] - images[rows]))
+        per_seed = np.array([mae(net, r[rows], states[rows]) for r in renders])
+        gp, gt = per_seed.mean(axis=0)
+        sp, st = per_seed.std(axis=0)
+        pix = np.mean([np.mean(np.abs(r[rows] - images[rows])) for r in renders])
         print(
-            f"{name:<22}{rows.sum():>4}  {rp:8.3f} {rt:8.3f}  {gp:9.3f} {gt:9.3f}  "
+            f"{name:<22}{rows.sum():>4}  {rp:7.3f} {rt:7.3f}  {gp:7.3f} ±{sp:5.3f} {gt:7.3f} ±{st:5.3f}  "
             f"{gp / rp:7.2f} {gt / rt:7.2f}  {pix:12.4f}"
         )
     zp, zt = np.mean(np.abs(states[:, 0])), np.mean(np.abs(states[:, 1]))
