@@ -116,3 +116,10 @@ def test_save_and_load(tmp_path, data):
     torch.save({"config": {}}, tmp_path / "bad.pt")
     with pytest.raises(StoreError, match="bad.pt"):
         load_gan(tmp_path / "bad.pt")
+
+
+def test_pretrain_epochs_lower_the_l1_then_the_game_starts(data):
+    config = GanConfig(epochs=1, batch_size=16, g_channels=32, d_width=4, pretrain_lr=3e-3, pretrain_epochs=6)
+    history = train_gan(data, config, seed=0).history
+    assert len(history) == 7 and "d_loss" in history[-1]
+    assert history[5]["pretrain_l1"] < 0.8 * history[0]["pretrain_l1"]

@@ -197,11 +197,26 @@ def train_gan(
     generator = torch.Generator().manual_seed(seed + 2)
     opt_g = torch.optim.Adam(g.parameters(), lr=config.lr, betas=config.betas)
     opt_d = torch.optim.Adam(d.parameters(), lr=config.d_lr or config.lr, betas=config.betas)
+    opt_pre = torch.optim.Adam(g.parameters(), lr=config.pretrain_lr, betas=config.betas)
     x_all = torch.tensor(data.images * 2 - 1, dtype=torch.float32)
     s_all = torch.tensor(data.states[:, :2], dtype=torch.float32)
+    total = config.pretrain_epochs + config.epochs
+
+    def pretrain() -> dict:
+        g.train()
+        l1_sum, count = 0.0, 0
+        for idx in batches(len(data), config.batch_size, generator):
+            z = torch.rand(len(idx), LATENT_DIM, generator=generator) * 2 - 1
+            loss = torch.mean(torch.abs(g(z, s_all[idx]) - x_all[idx]))
+            opt_pre.zero_grad()
+            loss.backward()
+            opt_pre.step()
+            l1_sum, count = l1_sum + float(loss.detach()), count + 1
+        return {"pretrain_l1": l1_sum / max(count, 1)}
 
     def step(epoch: int) -> dict:
-        del epoch
+        if epoch < config.pretrain_epochs:
+            return pretrain()
         g.train()
         d.train()
         d_sum, g_sum, count = 0.0, 0.0, 0
@@ -213,15 +228,15 @@ def train_gan(
         return {"d_loss": d_sum / max(count, 1), "g_loss": g_sum / max(count, 1)}
 
     def after(epoch: int) -> None:
-        if run is not None and ((epoch + 1) % config.grid_every == 0 or epoch + 1 == config.epochs):
+        if run is not None and ((epoch + 1) % config.grid_every == 0 or epoch + 1 == total):
             run.save_grid(f"gan_epoch_{epoch + 1:04d}", sample_grid(g))
 
     history = train_loop(
         kind="gan",
         config=config,
         seed=seed,
-        total=config.epochs,
-        state={"generator": g, "discriminator": d, "opt_g": opt_g, "opt_d": opt_d},
+        total=total,
+        state={"generator": g, "discriminator": d, "opt_g": opt_g, "opt_d": opt_d, "opt_pre": opt_pre},
         generator=generator,
         step=step,
         run=run,

@@ -43,7 +43,10 @@ class GanConfig:
 
     ``g_channels`` is the channel count of the 2×1 map the generator starts from (paper: 512 = 16 latent + 496
     state); ``d_width`` the first discriminator width (paper: 64, doubling to 512). ``d_lr`` is the
-    discriminator's learning rate (``None``: the same as ``lr``).
+    discriminator's learning rate (``None``: the same as ``lr``). ``pretrain_epochs`` (not in the paper; 0 there)
+    first fit G alone by mean |G(z, s) − image| with random z, so that the adversarial epochs start from a
+    generator that already follows the state: on a CPU budget the adversarial game alone does not get there
+    (the discriminator separates by texture long before G learns the conditioning).
     """
 
     epochs: int = 750
@@ -55,6 +58,8 @@ class GanConfig:
     d_width: int = 64
     orthogonal_reg: float = 1e-4
     grid_every: int = 10
+    pretrain_epochs: int = 0
+    pretrain_lr: float = 7e-4
 
 
 @dataclass(frozen=True)
@@ -101,9 +106,19 @@ PROFILES: dict[str, Profile] = {
     "cpu": Profile(
         "cpu",
         controller=ControllerConfig(epochs=300, batch_size=128, lr=1e-3),
-        gan=GanConfig(epochs=60, batch_size=128, lr=7e-4, g_channels=128, d_width=16, grid_every=5),
+        gan=GanConfig(
+            epochs=10,
+            batch_size=64,
+            lr=2e-5,
+            d_lr=7e-4,
+            g_channels=128,
+            d_width=8,
+            grid_every=5,
+            pretrain_epochs=30,
+            pretrain_lr=7e-4,
+        ),
         distill=DistillConfig(
-            steps=12000, batch_size=256, cache_size=200_000, checkpoint_every=1000, adversarial_epochs=60
+            steps=6000, batch_size=256, cache_size=200_000, checkpoint_every=500, adversarial_epochs=30
         ),
     ),
     "smoke": Profile(
