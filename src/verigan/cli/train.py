@@ -204,15 +204,18 @@ def _threads(n: int) -> None:
 
 
 def code_version() -> str:
-    """The git commit of the checkout verigan runs from (``-dirty`` with uncommitted changes), or
-    "unknown"."""
+    """The git commit of the checkout verigan runs from, or "unknown".
+
+    ``-dirty`` is added when the training code itself (``learning``, ``networks``, this file) has uncommitted
+    changes; other packages do not take part in training.
+    """
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "src"],
+            ["git", "status", "--porcelain", "--", "../learning", "../networks", "train.py"],
             cwd=here,
             capture_output=True,
             text=True,
