@@ -163,3 +163,13 @@ def test_input_errors(rng):
         sampled_distance(g, np.full((2, 6), np.nan), states, latent_lower=LOW, latent_upper=HIGH)
     with pytest.raises(InputError, match="latent_bound"):
         latent_box(-1)
+
+
+def test_projection_bound_is_sound_and_converges(rng):
+    g, images, states = _problem(rng, n_images=5)
+    plain = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH)
+    d = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, projection=True)
+    dense = _dense(g, images, states)
+    assert np.all(d.lower <= dense) and np.all(d.lower <= d.upper)
+    assert d.converged.all()
+    assert np.all(d.lower <= plain.upper) and np.all(plain.lower <= d.upper)

@@ -16,6 +16,8 @@ For an image ``o`` (``m`` pixels, [0, 1] convention) taken at state ``s``, the r
   h² ≥ 2 t h − t² and h ≥ ℓ), minimised exactly over the box, with t_i and ℓ_i taken at x̄. Any x̄ gives a sound
   bound; a good x̄ makes it tight. The distance to the interval box ``max(0, l − o, o − u)`` is computed beside
   it and the larger of the two kept. Both carry an explicit float64 rounding margin.
+* optionally (``projection=True``) the projection bound ``‖G(x) − o‖ ≥ u·(G(x) − o)`` for the unit u along
+  G(x̄) − o, with max over the box of −u·G(x) from CROWN: tighter per box, dearer per box.
 
 Sub-boxes whose lower bound reaches the image's upper bound are dropped; an image stops when
 ``upper − lower ≤ tol`` (then ``converged``) or when its ``max_splits`` are spent. ``converged`` is computed
@@ -170,13 +172,14 @@ def sampled_distance(
     return SampledDistances(distance=distance, z_best=z_best, samples=int(count))
 
 
-def _default_bounds(generator: Network, linear_bounds, objective_upper):
+def _default_bounds(generator: Network, linear_bounds, objective_upper, projection: bool):
     from verigan import bounds
 
-    layers = bounds.Layers.of(generator)
     enclose = linear_bounds or (lambda lo, hi: bounds.linear_bounds(generator, lo, hi))
-    project = objective_upper or (lambda lo, hi, c: bounds.objective_upper(layers, lo, hi, c)[0])
-    return enclose, project
+    if objective_upper is None and projection:
+        layers = bounds.Layers.of(generator)
+        objective_upper = lambda lo, hi, c: bounds.objective_upper(layers, lo, hi, c)[0]  # noqa: E731
+    return enclose, objective_upper
 
 
 def certified_distance(
@@ -192,9 +195,10 @@ def certified_distance(
     initial_grid: int = 2,
     boxes_per_image: int = 4,
     max_batch: int = 1024,
-    newton_steps: int = 8,
+    newton_steps: int = 4,
     linear_bounds: Callable | None = None,
     objective_upper: Callable | None = None,
+    projection: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> Distances:
     """Certified ``[lower, upper]`` of ``min_{z ∈ latent box} ‖G(z, s_i) − o_i‖₂`` per image, batched B&B.
@@ -212,7 +216,9 @@ def certified_distance(
         linear_bounds: ``(lower, upper) -> (A_lower, b_lower, A_upper, b_upper)`` sound affine bounds of G on
             boxes ``(B, n)``; default `verigan.bounds.linear_bounds` of the generator.
         objective_upper: ``(lower, upper, c (B, m)) -> (B,)``, a sound upper bound of max over each box of
-            ``c·G(x)``; default `verigan.bounds.objective_upper` (CROWN).
+            ``c·G(x)``, for the projection bound (used when given).
+        projection: add the projection bound with `verigan.bounds.objective_upper` (CROWN backward). It halves
+            the splits on the published generator but costs more than it saves there, hence off by default.
         progress: called as ``progress(settled, N)`` after each round.
 
     Returns:
@@ -229,7 +235,7 @@ def certified_distance(
         )
     if not (state_radius >= 0 and np.isfinite(state_radius)):
         raise InputError(f"`state_radius` must be ≥ 0, got {state_radius!r}")
-    enclose, project = _default_bounds(generator, linear_bounds, objective_upper)
+    enclose, project = _default_bounds(generator, linear_bounds, objective_upper, projection)
     n_img, n_lat = images.shape[0], lat_lo.size
     say = progress or (lambda done, total: None)
 
@@ -261,7 +267,7 @@ def certified_distance(
         lb = np.empty(len(owner))
         for start in range(0, len(owner), max_batch):
             sl = slice(start, start + max_batch)
-            lb[sl], xbar = _box_lower_bounds(
+            lb[sl], xbar, d = _box_lower_bounds(
                 enclose,
                 project,
                 generator,
@@ -272,8 +278,6 @@ def certified_distance(
                 n_lat,
                 newton_steps,
             )
-            x = np.concatenate([xbar[:, :n_lat], states[owner[sl]]], axis=1)
-            d = _distance(generator, x, images[owner[sl]])
             _update_best(upper, z_best, owner[sl], d, xbar[:, :n_lat])
         return lb
 
@@ -369,11 +373,12 @@ def _pieces(a_l, b_l, a_u, b_u, o, x):
 
 
 def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, n_lat, newton_steps):
-    """Sound lower bounds of min over each box of ‖G(x) − o‖₂, and the point x̄ found.
+    """Sound lower bounds of min over each box of ‖G(x) − o‖₂, the point x̄ found and ‖G(x̄) − o‖₂ (+ slack).
 
     Arguments: ``enclose(lo, hi)`` -> linear bounds (A_lower, b_lower, A_upper, b_upper),
-    ``project(lo, hi, c)`` -> sound upper bound ``(B,)`` of max over the box of ``c·G(x)``; boxes ``lo, hi``
-    (B, n), ``targets`` (B, m), ``states`` (B, n_state) the images' own states (where x̄ is evaluated).
+    ``project(lo, hi, c)`` (or None) -> sound upper bound ``(B,)`` of max over the box of ``c·G(x)``;
+    boxes ``lo, hi`` (B, n), ``targets`` (B, m), ``states`` (B, n_state) the images' own states (where x̄ is
+    evaluated).
     """
     bounds = enclose(lo, hi)
     a_l = np.asarray(bounds.A_lower, dtype=np.float64)
@@ -414,18 +419,20 @@ def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, n_la
     )
     lb_sq = np.maximum(lb_sq, value - 2 * (m + n + 8) * _EPS * magnitude)
 
-    # Projection bound on the network itself: ‖G(x) − o‖ ≥ u·(G(x) − o) for any unit u (Cauchy–Schwarz), with
-    # u along G(x̄) − o and max over the box of −u·G(x) bounded soundly (CROWN backward / DeepZ).
+    # G(x̄) is concrete: its distance is an upper bound attained. With ``project``, also the projection bound
+    # ‖G(x) − o‖ ≥ u·(G(x) − o) for any unit u (Cauchy–Schwarz), u along G(x̄) − o, max over the box of
+    # −u·G(x) bounded soundly (e.g. CROWN's backward pass).
     lam = generator.evaluate(np.concatenate([xbar[:, :n_lat], states], axis=1)) - targets
     norm = np.sqrt(np.sum(lam**2, axis=1))
-    u = lam / np.where(norm > 0, norm, 1.0)[:, None]
-    top = np.asarray(project(lo, hi, -u), dtype=np.float64)  # ≥ max over the box of −u·G(x)
-    value = -top - np.sum(u * targets, axis=1)
-    value = value - 2 * (m + 8) * _EPS * (np.abs(top) + np.sum(np.abs(u * targets), axis=1))
-    lb_sq = np.maximum(lb_sq, np.where(value > 0, value, 0.0) ** 2 * (1 - 4 * _EPS))
+    if project is not None:
+        u = lam / np.where(norm > 0, norm, 1.0)[:, None]
+        top = np.asarray(project(lo, hi, -u), dtype=np.float64)  # ≥ max over the box of −u·G(x)
+        value = -top - np.sum(u * targets, axis=1)
+        value = value - 2 * (m + 8) * _EPS * (np.abs(top) + np.sum(np.abs(u * targets), axis=1))
+        lb_sq = np.maximum(lb_sq, np.where(value > 0, value, 0.0) ** 2 * (1 - 4 * _EPS))
 
     lb_sq = np.maximum(lb_sq, 0.0)
-    return np.sqrt(lb_sq) * (1 - 2 * _EPS), xbar
+    return np.sqrt(lb_sq) * (1 - 2 * _EPS), xbar, norm * (1 + _UPPER_SLACK) + _UPPER_SLACK
 
 
 def _objective(a_l, b_l, a_u, b_u, o, x):
