@@ -178,7 +178,7 @@ def _default_bounds(generator: Network, linear_bounds, objective_upper, projecti
     enclose = linear_bounds or (lambda lo, hi: bounds.linear_bounds(generator, lo, hi))
     if objective_upper is None and projection:
         layers = bounds.Layers.of(generator)
-        objective_upper = lambda lo, hi, c: bounds.objective_upper(layers, lo, hi, c)[0]  # noqa: E731
+        objective_upper = lambda lo, hi, c: bounds.objective_upper(layers, lo, hi, c).bound  # noqa: E731
     return enclose, objective_upper
 
 
