@@ -1,0 +1,109 @@
+"""The contract of a bound domain, and the one entry point `output_bounds`.
+
+A domain takes a ReLU network (already fused: no input or output transform, see `Network.fused`) and a batch
+of input boxes ``lower, upper`` of shape ``(B, n)``, and returns elementwise output bounds of shape ``(B, m)``
+that contain ``f(x)`` for every ``x`` in each box. Domains differ only in tightness and cost:
+
+* `Interval` — interval arithmetic (IBP), the cheap baseline;
+* `Zonotope` — DeepZ zonotopes, the paper's method;
+* `Linear` — CROWN-style linear relaxation bounds (forward symbolic bounds for the hidden layers, then a
+  backward pass on the objective), never looser than `Interval` on the same box.
+
+Everything is float64. Rounding is covered by an outward margin (`ROUNDING_MARGIN`) applied to every returned
+bound: float64 sums of a few hundred terms err by ~1e-13 relative, far inside it; this is engineering
+soundness, not directed rounding.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from verigan._errors import InputError
+from verigan._typing import Array
+from verigan.networks.network import Network
+
+ROUNDING_MARGIN = 1e-9
+"""Outward margin, relative to ``1 + |bound|``, added to every bound to cover float64 rounding."""
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Elementwise output bounds: ``lower <= f(x) <= upper`` for every ``x`` in each box, shape ``(B, m)``."""
+
+    lower: Array
+    upper: Array
+
+
+@dataclass(frozen=True)
+class Layers:
+    """The affine layers of a fused network, as the domains consume them (ReLU after all but the last)."""
+
+    weights: tuple[Array, ...]
+    biases: tuple[Array, ...]
+    abs_weights: tuple[Array, ...]
+
+    @classmethod
+    def of(cls, network: Network) -> Layers:
+        fused = network.fused() if network.has_transforms else network
+        return cls(fused.weights, fused.biases, tuple(np.abs(w) for w in fused.weights))
+
+    @property
+    def n_inputs(self) -> int:
+        return self.weights[0].shape[1]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.weights[-1].shape[0]
+
+
+class Domain(ABC):
+    """A sound abstract domain for ReLU networks over batches of input boxes."""
+
+    @abstractmethod
+    def propagate(self, layers: Layers, lower: Array, upper: Array) -> Bounds:
+        """Sound output bounds ``(B, m)`` over the boxes ``lower, upper`` ``(B, n)``; no margin applied."""
+
+
+def widen(lower: Array, upper: Array) -> tuple[Array, Array]:
+    """Apply the outward rounding margin to computed bounds."""
+    return (
+        lower - ROUNDING_MARGIN * (1.0 + np.abs(lower)),
+        upper + ROUNDING_MARGIN * (1.0 + np.abs(upper)),
+    )
+
+
+def check_boxes(network: Network, lower, upper) -> tuple[Array, Array]:
+    """Validate a batch of boxes against the network and intersect them with its domain."""
+    lower = np.asarray(lower, dtype=np.float64)
+    upper = np.asarray(upper, dtype=np.float64)
+    if lower.shape != upper.shape or lower.ndim != 2 or lower.shape[1] != network.n_inputs:
+        raise InputError(
+            f"boxes must be (B, {network.n_inputs}) lower and upper arrays, got {lower.shape} and {upper.shape}"
+        )
+    if not (np.isfinite(lower).all() and np.isfinite(upper).all()):
+        raise InputError("boxes must be finite")
+    if np.any(lower > upper):
+        raise InputError("boxes must have lower <= upper")
+    return network.restrict_box(lower, upper)
+
+
+def output_bounds(network: Network, lower, upper, domain: Domain | None = None) -> Bounds:
+    """Sound elementwise bounds of ``network`` over each input box.
+
+    Arguments:
+        network: the network (its domain clip is handled by intersecting the boxes with it).
+        lower, upper: boxes, shape ``(B, n_in)``, physical input units.
+        domain: `Interval()`, `Zonotope()` or `Linear()` (default).
+
+    Returns:
+        `Bounds` with ``lower, upper`` of shape ``(B, n_out)``, widened by the rounding margin.
+    """
+    from verigan.bounds.linear import Linear
+
+    lower, upper = check_boxes(network, lower, upper)
+    domain = Linear() if domain is None else domain
+    out = domain.propagate(Layers.of(network), lower, upper)
+    return Bounds(*widen(out.lower, out.upper))

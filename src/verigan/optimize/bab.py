@@ -1,0 +1,249 @@
+"""Batched branch and bound ("priority optimisation"): certified maxima of ``c . f(x)`` over input boxes.
+
+Many independent problems (e.g. cells x {min, max}) run through one loop so that every bound call sees a full
+batch. Each problem keeps a pool of open sub-boxes with sound upper bounds; each round, every active problem
+bisects its ``k`` most promising sub-boxes (highest bound) along a dimension chosen by the branching rule,
+bounds the children in one batched call, and raises its best attained value with concrete evaluations (box
+centres and the corner that maximises the backward linear bound). Sub-boxes that cannot beat the best value
+by more than ``tol`` are pruned, but their bounds are remembered, so the certified bound is always
+
+    bound = max(best value, open sub-box bounds, pruned sub-box bounds)
+
+and ``converged`` means ``bound - value <= tol``, never otherwise. A problem stops when converged, when it has
+spent ``max_splits`` bisections, or when its pool is empty.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from verigan._errors import InputError
+from verigan._typing import Array, BoolArray, IntArray
+from verigan.bounds.base import Layers, check_boxes
+from verigan.bounds.linear import objective_upper
+from verigan.networks.network import Network
+
+BRANCHING = ("sensitivity", "widest")
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """Certified maxima of ``c . f`` for problems ``index``.
+
+    ``value <= max <= bound``: ``value`` is attained at ``point`` (a concrete evaluation), ``bound`` is sound.
+    ``n_splits`` bisections were spent; ``converged`` is ``bound - value <= tol``.
+    """
+
+    index: IntArray
+    value: Array
+    bound: Array
+    point: Array
+    n_splits: IntArray
+    converged: BoolArray
+
+    @property
+    def gap(self) -> Array:
+        return self.bound - self.value
+
+
+def _evaluate(layers: Layers, x: Array, c: Array) -> Array:
+    h = x
+    last = len(layers.weights) - 1
+    for k, (w, b) in enumerate(zip(layers.weights, layers.biases, strict=True)):
+        h = h @ w.T + b
+        if k < last:
+            h = np.maximum(h, 0)
+    return (h * c).sum(axis=1)
+
+
+def maximize(
+    network: Network,
+    lower,
+    upper,
+    c,
+    *,
+    tol: float = 1e-4,
+    max_splits: int = 1000,
+    branching: str = "sensitivity",
+    batch_size: int = 2048,
+    max_active: int = 512,
+    on_finish: Callable[[OptimizeResult], None] | None = None,
+) -> OptimizeResult:
+    """Certified maximum of ``c_i . f(x)`` over box ``i``, for every problem ``i`` at once.
+
+    Arguments:
+        network: the network ``f`` (its domain clip is removed by intersecting the boxes with it).
+        lower, upper: one box per problem, ``(P, n)``.
+        c: objective coefficients, ``(P, m)`` or ``(m,)``; use ``-c`` to minimise.
+        tol: absolute gap at which a problem is converged.
+        max_splits: bisections per problem (the paper's budget: 1000).
+        branching: ``"sensitivity"`` (largest smear: gradient bound x width, as ReluVal) or ``"widest"``
+            (largest width relative to the problem's box).
+        batch_size: sub-boxes bounded per call.
+        max_active: problems in flight at once.
+        on_finish: called with the `OptimizeResult` of each group of problems as they finish.
+
+    Returns:
+        `OptimizeResult` for all problems, in order.
+    """
+    if branching not in BRANCHING:
+        raise InputError(f"branching must be one of {', '.join(BRANCHING)}, not {branching!r}")
+    if not tol > 0:
+        raise InputError(f"tol must be positive, got {tol}")
+    if max_splits < 0:
+        raise InputError(f"max_splits must be >= 0, got {max_splits}")
+    lower, upper = check_boxes(network, lower, upper)
+    layers = Layers.of(network)
+    n_problems, n = lower.shape
+    c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
+    root_width = np.where(upper > lower, upper - lower, 1.0)
+
+    best = np.full(n_problems, -np.inf)
+    best_x = (lower + upper) / 2
+    pruned = np.full(n_problems, -np.inf)
+    splits = np.zeros(n_problems, dtype=np.int64)
+    done = np.zeros(n_problems, dtype=bool)
+    final_bound = np.full(n_problems, np.nan)
+
+    pool_lo = np.empty((0, n))
+    pool_hi = np.empty((0, n))
+    pool_ub = np.empty(0)
+    pool_coef = np.empty((0, n))
+    pool_owner = np.empty(0, dtype=np.int64)
+    next_problem = 0
+    active = np.empty(0, dtype=np.int64)
+
+    def bound_boxes(lo, hi, owner):
+        """Bounds and smears of sub-boxes, and concrete values at centres and linear-bound corners.
+
+        Boxes are bounded in chunks of similar size: a chunk costs as much as its box with the most
+        unstable neurons.
+        """
+        ub = np.empty(lo.shape[0])
+        smear = np.empty_like(lo)
+        direction = np.empty_like(lo)
+        size = np.log(np.maximum(hi - lo, 1e-300) / root_width[owner]).sum(axis=1)
+        by_size = np.argsort(size, kind="stable")
+        for s in range(0, lo.shape[0], batch_size):
+            e = by_size[s : s + batch_size]
+            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]])
+            ub[e], smear[e], direction[e] = ob.bound, ob.gradient * (hi[e] - lo[e]), ob.direction
+        mid = (lo + hi) / 2
+        corner = np.where(direction >= 0, hi, lo)
+        points = np.concatenate([mid, corner])
+        values = _evaluate(layers, points, c[np.concatenate([owner, owner])])
+        _raise_best(np.concatenate([owner, owner]), values, points)
+        return ub, smear
+
+    def _raise_best(owner, values, points):
+        order = np.lexsort((-values, owner))
+        owner_s = owner[order]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = owner_s[1:] != owner_s[:-1]
+        top = order[first]
+        who = owner[top]
+        better = values[top] > best[who]
+        best[who[better]] = values[top][better]
+        best_x[who[better]] = points[top][better]
+
+    results = []
+    while True:
+        # admit new problems into the active window
+        room = max_active - active.size
+        if room > 0 and next_problem < n_problems:
+            new = np.arange(next_problem, min(n_problems, next_problem + room))
+            next_problem = new[-1] + 1
+            ub, coef = bound_boxes(lower[new], upper[new], new)
+            pool_lo = np.concatenate([pool_lo, lower[new]])
+            pool_hi = np.concatenate([pool_hi, upper[new]])
+            pool_ub = np.concatenate([pool_ub, ub])
+            pool_coef = np.concatenate([pool_coef, coef])
+            pool_owner = np.concatenate([pool_owner, new])
+            active = np.concatenate([active, new])
+        if active.size == 0:
+            break
+
+        # prune sub-boxes that cannot beat the best value by more than tol, remembering their bounds
+        drop = pool_ub <= best[pool_owner] + tol
+        if drop.any():
+            np.maximum.at(pruned, pool_owner[drop], pool_ub[drop])
+            keep = ~drop
+            pool_lo, pool_hi, pool_ub = pool_lo[keep], pool_hi[keep], pool_ub[keep]
+            pool_coef, pool_owner = pool_coef[keep], pool_owner[keep]
+
+        # current certified bound and stopping rule, per active problem
+        open_max = np.full(n_problems, -np.inf)
+        np.maximum.at(open_max, pool_owner, pool_ub)
+        bound = np.maximum(np.maximum(open_max, pruned), best)
+        count = np.bincount(pool_owner, minlength=n_problems)
+        stop = (bound[active] - best[active] <= tol) | (splits[active] >= max_splits) | (count[active] == 0)
+        if stop.any():
+            finished = active[stop]
+            final_bound[finished] = bound[finished]
+            done[finished] = True
+            result = OptimizeResult(
+                finished,
+                best[finished].copy(),
+                bound[finished].copy(),
+                best_x[finished].copy(),
+                splits[finished].copy(),
+                bound[finished] - best[finished] <= tol,
+            )
+            results.append(result)
+            if on_finish is not None:
+                on_finish(result)
+            active = active[~stop]
+            keep = ~done[pool_owner]
+            pool_lo, pool_hi, pool_ub = pool_lo[keep], pool_hi[keep], pool_ub[keep]
+            pool_coef, pool_owner = pool_coef[keep], pool_owner[keep]
+            continue
+
+        # select each active problem's k highest-bound sub-boxes
+        k = max(1, batch_size // (2 * active.size))
+        order = np.lexsort((-pool_ub, pool_owner))
+        owner_sorted = pool_owner[order]
+        starts = np.searchsorted(owner_sorted, owner_sorted, side="left")
+        rank = np.arange(order.size) - starts
+        allowance = np.minimum(k, max_splits - splits)
+        chosen = order[rank < allowance[owner_sorted]]
+        lo, hi, coef, owner = pool_lo[chosen], pool_hi[chosen], pool_coef[chosen], pool_owner[chosen]
+        keep = np.ones(pool_ub.size, dtype=bool)
+        keep[chosen] = False
+        pool_lo, pool_hi, pool_ub = pool_lo[keep], pool_hi[keep], pool_ub[keep]
+        pool_coef, pool_owner = pool_coef[keep], pool_owner[keep]
+        np.add.at(splits, owner, 1)
+
+        # bisect along the chosen dimension and bound the children
+        width = hi - lo
+        score = coef if branching == "sensitivity" else width / root_width[owner]
+        score = np.where(width > 0, score, -1.0)
+        dim = np.argmax(score, axis=1)
+        rows = np.arange(dim.size)
+        cut = (lo[rows, dim] + hi[rows, dim]) / 2
+        left_hi = hi.copy()
+        left_hi[rows, dim] = cut
+        right_lo = lo.copy()
+        right_lo[rows, dim] = cut
+        child_lo = np.concatenate([lo, right_lo])
+        child_hi = np.concatenate([left_hi, hi])
+        child_owner = np.concatenate([owner, owner])
+        ub, child_coef = bound_boxes(child_lo, child_hi, child_owner)
+        pool_lo = np.concatenate([pool_lo, child_lo])
+        pool_hi = np.concatenate([pool_hi, child_hi])
+        pool_ub = np.concatenate([pool_ub, ub])
+        pool_coef = np.concatenate([pool_coef, child_coef])
+        pool_owner = np.concatenate([pool_owner, child_owner])
+
+    index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
+    order = np.argsort(index)
+    return OptimizeResult(
+        index[order],
+        np.concatenate([r.value for r in results])[order],
+        np.concatenate([r.bound for r in results])[order],
+        np.concatenate([r.point for r in results])[order],
+        np.concatenate([r.n_splits for r in results])[order],
+        np.concatenate([r.converged for r in results])[order],
+    )

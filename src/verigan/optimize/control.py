@@ -1,0 +1,136 @@
+"""Per-cell control bounds: certified min and max of φ over each cell × latent box (the paper's step 4)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from verigan._errors import InputError
+from verigan._typing import Array, BoolArray, IntArray
+from verigan.networks.network import Network
+from verigan.optimize.bab import OptimizeResult, maximize
+
+
+@dataclass(frozen=True)
+class ControlBounds:
+    """Sound control bounds per cell, degrees: ``phi_min <= φ(z, s) <= phi_max`` on cell × latent box.
+
+    ``gap_min``/``gap_max`` are the distances from each bound to the best attained value (``0 <= gap``);
+    ``converged`` is true when both gaps are within the tolerance. ``argmin``/``argmax`` are the attained
+    points ``(z1, z2, p, θ)``; ``n_splits`` ``(C, 2)`` the bisections spent on (min, max).
+    """
+
+    phi_min: Array
+    phi_max: Array
+    gap_min: Array
+    gap_max: Array
+    converged: BoolArray
+    argmin: Array
+    argmax: Array
+    n_splits: IntArray
+
+
+def cell_boxes(state_lower, state_upper, latent_bound: float) -> tuple[Array, Array]:
+    """Input boxes ``(C, 4)`` = latent box ``[-b, b]^2`` × cell ``[p, θ]`` for state boxes ``(C, 2)``."""
+    lo = np.asarray(state_lower, dtype=np.float64)
+    hi = np.asarray(state_upper, dtype=np.float64)
+    if lo.ndim != 2 or lo.shape[1] != 2 or lo.shape != hi.shape:
+        raise InputError(f"cells must be (C, 2) lower and upper arrays of (p, θ), got {lo.shape} and {hi.shape}")
+    if not latent_bound > 0:
+        raise InputError(f"latent bound must be positive, got {latent_bound}")
+    z = np.full((lo.shape[0], 2), float(latent_bound))
+    return np.concatenate([-z, lo], axis=1), np.concatenate([z, hi], axis=1)
+
+
+def control_bounds(
+    network: Network,
+    state_lower,
+    state_upper,
+    *,
+    latent_bound: float = 0.8,
+    tol: float = 1e-4,
+    max_splits: int = 1000,
+    branching: str = "sensitivity",
+    batch_size: int = 2048,
+    max_active: int = 512,
+    progress: Callable[[IntArray, ControlBounds], None] | None = None,
+) -> ControlBounds:
+    """Certified ``[min, max]`` of φ over each cell, by batched branch and bound.
+
+    Arguments:
+        network: maps ``(z1, z2, p, θ)`` (physical units) to φ (degrees), one output.
+        state_lower, state_upper: cells ``(C, 2)`` in ``(p m, θ deg)``.
+        latent_bound: the latent box is ``[-latent_bound, latent_bound]^2`` (the paper: 0.8).
+        tol, max_splits, branching, batch_size, max_active: as in `maximize`, per bound.
+        progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
+
+    Returns:
+        `ControlBounds` for every cell.
+    """
+    if network.n_inputs != 4 or network.n_outputs != 1:
+        raise InputError(
+            f"the control network must map (z1, z2, p, θ) to φ: got {network.n_inputs} inputs and "
+            f"{network.n_outputs} outputs (give the control-law coefficients to fold two outputs into φ)"
+        )
+    lo, hi = cell_boxes(state_lower, state_upper, latent_bound)
+    n_cells = lo.shape[0]
+    # problems 2i: minimise (maximise -φ), 2i + 1: maximise φ, so a cell's two bounds run side by side
+    c = np.tile([[-1.0], [1.0]], (n_cells, 1))
+    lo2, hi2 = np.repeat(lo, 2, axis=0), np.repeat(hi, 2, axis=0)
+
+    half: dict[int, tuple] = {}
+    on_finish = None
+    if progress is not None:
+
+        def on_finish(result: OptimizeResult):
+            ready = []
+            for j, i in enumerate(result.index):
+                half[int(i)] = tuple(getattr(result, f)[j] for f in ("value", "bound", "point", "n_splits"))
+                partner = int(i) ^ 1
+                if partner in half:
+                    ready.append(int(i) // 2)
+            if ready:
+                cells = np.array(sorted(ready))
+                progress(cells, _assemble(cells, half, tol))
+                for cell in cells:
+                    del half[2 * cell], half[2 * cell + 1]
+
+    result = maximize(
+        network,
+        lo2,
+        hi2,
+        c,
+        tol=tol,
+        max_splits=max_splits,
+        branching=branching,
+        batch_size=batch_size,
+        max_active=max_active,
+        on_finish=on_finish,
+    )
+    everything = {
+        int(i): (result.value[j], result.bound[j], result.point[j], result.n_splits[j])
+        for j, i in enumerate(result.index)
+    }
+    return _assemble(np.arange(n_cells), everything, tol)
+
+
+def _assemble(cells: IntArray, halves: dict[int, tuple], tol: float) -> ControlBounds:
+    lo_value, lo_bound, lo_point, lo_splits = zip(*(halves[2 * c] for c in cells), strict=True)
+    hi_value, hi_bound, hi_point, hi_splits = zip(*(halves[2 * c + 1] for c in cells), strict=True)
+    # the min problem maximised -φ: its bound is -phi_min and its value is -(best attained φ)
+    phi_min = -np.array(lo_bound)
+    phi_max = np.array(hi_bound)
+    gap_min = np.array(lo_bound) - np.array(lo_value)
+    gap_max = phi_max - np.array(hi_value)
+    return ControlBounds(
+        phi_min=phi_min,
+        phi_max=phi_max,
+        gap_min=gap_min,
+        gap_max=gap_max,
+        converged=(gap_min <= tol) & (gap_max <= tol),
+        argmin=np.array(lo_point),
+        argmax=np.array(hi_point),
+        n_splits=np.stack([np.array(lo_splits), np.array(hi_splits)], axis=1),
+    )

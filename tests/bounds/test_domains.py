@@ -1,0 +1,114 @@
+"""Every bound domain is sound against dense sampling and never looser than its baseline."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests._milp import milp_maximum
+from tests._nets import random_network
+from verigan import InputError, ProblemError
+from verigan.bounds import Interval, Layers, Linear, Zonotope, linear_bounds, objective_upper, output_bounds
+
+DOMAINS = [Interval(), Zonotope(), Linear()]
+
+
+def _boxes(rng, batch, n, scale):
+    lo = rng.uniform(-1, 1, (batch, n))
+    return lo, lo + rng.uniform(0, scale, (batch, n))
+
+
+def _samples(rng, lo, hi, count):
+    u = rng.uniform(size=(lo.shape[0], count, lo.shape[1]))
+    corners = rng.integers(0, 2, size=(lo.shape[0], count // 4, lo.shape[1])).astype(float)
+    pts = np.concatenate([u, corners], axis=1)
+    return lo[:, None, :] + (hi - lo)[:, None, :] * pts
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    sizes=st.lists(st.integers(1, 12), min_size=1, max_size=4),
+    n_in=st.integers(1, 4),
+    scale=st.sampled_from([1e-3, 0.1, 1.0, 3.0]),
+)
+def test_domains_are_sound_against_dense_sampling(seed, sizes, n_in, scale):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [n_in, *sizes, 2])
+    lo, hi = _boxes(rng, 8, n_in, scale)
+    y = net.evaluate(_samples(rng, lo, hi, 400))
+    for domain in DOMAINS:
+        b = output_bounds(net, lo, hi, domain)
+        assert np.all(b.lower[:, None, :] <= y), type(domain).__name__
+        assert np.all(y <= b.upper[:, None, :]), type(domain).__name__
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([0.05, 0.5, 2.0]))
+def test_zonotope_and_linear_never_looser_than_interval(seed, scale):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 10, 10, 2])
+    lo, hi = _boxes(rng, 16, 3, scale)
+    box = output_bounds(net, lo, hi, Interval())
+    for domain in (Zonotope(), Linear()):
+        b = output_bounds(net, lo, hi, domain)
+        assert np.all(b.upper <= box.upper + 1e-9), type(domain).__name__
+        assert np.all(b.lower >= box.lower - 1e-9), type(domain).__name__
+    z = output_bounds(net, lo, hi, Zonotope())
+    lin = output_bounds(net, lo, hi, Linear())
+    assert np.all(lin.upper <= z.upper + 1e-12) and np.all(lin.lower >= z.lower - 1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_objective_bound_is_sound_and_not_above_the_milp_optimum_plus_looseness(seed):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 6, 6, 2])
+    lo, hi = _boxes(rng, 1, 3, 0.8)
+    c = rng.normal(size=(1, 2))
+    exact = milp_maximum(net, lo[0], hi[0], c[0])
+    bound, coef = objective_upper(Layers.of(net), lo, hi, c)
+    assert bound[0] >= exact - 1e-9
+    assert coef.shape == (1, 3)
+    sampled = (net.evaluate(_samples(rng, lo, hi, 2000))[0] @ c[0]).max()
+    assert sampled <= exact + 1e-7
+
+
+def test_affine_on_the_box_gives_zero_gap(rng):
+    net = random_network(rng, [2, 5, 5, 1])
+    # all-positive first-layer outputs on a tiny box around a point where every neuron is active
+    net = type(net)(
+        (np.abs(net.weights[0]), np.abs(net.weights[1]), net.weights[2]),
+        (np.abs(net.biases[0]) + 1, np.abs(net.biases[1]) + 1, net.biases[2]),
+    )
+    lo, hi = np.array([[0.1, 0.2]]), np.array([[0.3, 0.5]])
+    corners = np.array([[a, b] for a in (0.1, 0.3) for b in (0.2, 0.5)])
+    values = net.evaluate(corners)[:, 0]
+    for domain in (Zonotope(), Linear()):
+        b = output_bounds(net, lo, hi, domain)
+        assert b.upper[0, 0] - values.max() <= 1e-8
+        assert values.min() - b.lower[0, 0] <= 1e-8
+
+
+def test_linear_bounds_enclose_samples(rng):
+    net = random_network(rng, [4, 16, 16, 6])
+    lo, hi = _boxes(rng, 10, 4, 0.5)
+    lb = linear_bounds(net, lo, hi)
+    x = _samples(rng, lo, hi, 500)
+    y = net.evaluate(x)
+    low = np.einsum("bmn,bsn->bsm", lb.A_lower, x) + lb.b_lower[:, None, :]
+    high = np.einsum("bmn,bsn->bsm", lb.A_upper, x) + lb.b_upper[:, None, :]
+    assert np.all(low <= y) and np.all(y <= high)
+
+
+def test_domain_clip_is_respected_and_boxes_validated(rng):
+    net = random_network(rng, [2, 4, 1]).with_domain([-1, -1], [1, 1])
+    b = output_bounds(net, np.array([[-5.0, -5.0]]), np.array([[5.0, 5.0]]))
+    y = net.evaluate(_samples(rng, np.array([[-1.0, -1.0]]), np.array([[1.0, 1.0]]), 2000))
+    assert np.all(b.lower[:, None] <= y) and np.all(y <= b.upper[:, None])
+    with pytest.raises(ProblemError):
+        output_bounds(net, np.array([[2.0, 0.0]]), np.array([[3.0, 0.5]]))
+    with pytest.raises(InputError, match="lower <= upper"):
+        output_bounds(net, np.array([[0.5, 0.0]]), np.array([[0.0, 0.5]]))
+    with pytest.raises(InputError, match=r"\(B, 2\)"):
+        output_bounds(net, np.zeros((1, 3)), np.zeros((1, 3)))

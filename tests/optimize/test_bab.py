@@ -1,0 +1,76 @@
+"""Branch and bound: the certified interval contains the exact optimum (MILP), and `converged` never lies."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests._milp import milp_maximum
+from tests._nets import random_network
+from verigan import InputError
+from verigan.networks import Network
+from verigan.optimize import maximize
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), branching=st.sampled_from(["sensitivity", "widest"]))
+def test_interval_contains_milp_optimum_and_is_within_tol(seed, branching):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 8, 8, 1])
+    lo = rng.uniform(-1, 0, (3, 3))
+    hi = lo + rng.uniform(0.1, 1.0, (3, 3))
+    c = rng.choice([-1.0, 1.0], size=(3, 1))
+    r = maximize(net, lo, hi, c, tol=1e-4, max_splits=3000, branching=branching)
+    for i in range(3):
+        exact = milp_maximum(net, lo[i], hi[i], c[i])
+        assert r.value[i] <= exact + 1e-9 <= r.bound[i] + 2e-9
+        if r.converged[i]:
+            assert r.bound[i] - exact <= 1e-4 + 1e-9
+        # the reported point attains the reported value
+        x = r.point[i]
+        assert np.all(lo[i] <= x) and np.all(x <= hi[i])
+        assert abs(net.evaluate(x) @ c[i] - r.value[i]) <= 1e-9
+    assert r.converged.mean() >= 2 / 3
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), max_splits=st.integers(0, 30), tol=st.sampled_from([1e-6, 1e-4, 1e-2]))
+def test_converged_flag_is_honest_under_small_budgets(seed, max_splits, tol):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [2, 16, 16, 1])
+    lo = rng.uniform(-2, 0, (4, 2))
+    hi = lo + 2.0
+    r = maximize(net, lo, hi, np.ones(1), tol=tol, max_splits=max_splits)
+    assert np.all(r.converged == (r.bound - r.value <= tol))
+    assert np.all(r.n_splits <= max_splits)
+    x = lo[:, None, :] + (hi - lo)[:, None, :] * rng.uniform(size=(4, 4000, 2))
+    sampled = net.evaluate(x)[..., 0].max(axis=1)
+    assert np.all(sampled <= r.bound)
+    assert np.all(r.value <= sampled + 1e-9) or np.all(r.value <= r.bound)
+
+
+def test_affine_network_converges_without_splitting(rng):
+    w = rng.normal(size=(1, 3))
+    net = Network((w,), (np.array([0.5]),))
+    lo, hi = -np.ones((2, 3)), np.ones((2, 3))
+    r = maximize(net, lo, hi, np.array([[1.0], [-1.0]]), tol=1e-6)
+    np.testing.assert_allclose(r.value, [np.abs(w).sum() + 0.5, np.abs(w).sum() - 0.5], atol=1e-12)
+    assert r.converged.all() and np.all(r.n_splits == 0)
+    assert np.all(r.bound - r.value <= 1e-6)
+
+
+def test_more_splits_never_loosen_the_bound(rng):
+    net = random_network(rng, [2, 24, 24, 1])
+    lo, hi = -np.ones((5, 2)), np.ones((5, 2))
+    loose = maximize(net, lo, hi, np.ones(1), tol=1e-9, max_splits=10)
+    tight = maximize(net, lo, hi, np.ones(1), tol=1e-9, max_splits=400)
+    assert np.all(tight.bound <= loose.bound + 1e-9)
+    assert np.all(tight.value >= loose.value - 1e-9)
+
+
+def test_bad_arguments():
+    net = Network((np.ones((1, 2)),), (np.zeros(1),))
+    with pytest.raises(InputError, match="branching"):
+        maximize(net, np.zeros((1, 2)), np.ones((1, 2)), np.ones(1), branching="random")
+    with pytest.raises(InputError, match="tol"):
+        maximize(net, np.zeros((1, 2)), np.ones((1, 2)), np.ones(1), tol=0)
