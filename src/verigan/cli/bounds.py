@@ -1,0 +1,299 @@
+"""``verigan bounds``: certified per-cell control bounds over a 2-D state grid, resumable."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from verigan._errors import InputError, StoreError
+from verigan.cli._options import load_network, network_conventions
+
+BOUNDS_VERSION = 1
+
+
+def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
+    """``P0:P1,T0:T1`` (cell index ranges, half-open, either side may be empty) -> two slices."""
+    if spec is None:
+        return slice(0, n_p), slice(0, n_theta)
+    try:
+        parts = spec.split(",")
+        if len(parts) != 2:
+            raise ValueError
+        out = []
+        for part, n in zip(parts, (n_p, n_theta), strict=True):
+            a, b = part.split(":")
+            lo = int(a) if a.strip() else 0
+            hi = int(b) if b.strip() else n
+            if not 0 <= lo < hi <= n:
+                raise InputError(f"--cells {spec!r}: range {lo}:{hi} is not inside 0:{n}")
+            out.append(slice(lo, hi))
+    except ValueError:
+        raise InputError(f"--cells {spec!r}: expected P0:P1,T0:T1 (cell index ranges)") from None
+    return out[0], out[1]
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _write_atomic(path: Path, arrays: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _resume(out: Path, settings_hash: str, shape) -> dict | None:
+    from verigan.reach.cells import load_bounds
+
+    if not out.exists():
+        return None
+    previous = load_bounds(out)
+    stored = previous.settings.get("settings_hash")
+    if stored is None or str(stored) != settings_hash:
+        raise StoreError(
+            f"{out}: exists with different settings (network, grid, tolerance or conventions)",
+            hint="give another --out, or delete the file to start over",
+        )
+    t = previous.table
+    return {
+        "phi_min": t.phi_min.reshape(shape),
+        "phi_max": t.phi_max.reshape(shape),
+        "gap_min": t.gap_min.reshape(shape),
+        "gap_max": t.gap_max.reshape(shape),
+        "converged": t.converged.reshape(shape),
+        "n_splits_min": np.asarray(previous.settings.get("n_splits_min", np.zeros(shape))).reshape(shape),
+        "n_splits_max": np.asarray(previous.settings.get("n_splits_max", np.zeros(shape))).reshape(shape),
+    }
+
+
+@click.command()
+@click.option(
+    "--network", type=click.Path(path_type=Path), help="Full network (z1, z2, p, θ) -> φ or (p̂, θ̂)."
+)
+@click.option(
+    "--generator", type=click.Path(path_type=Path), help="Compose on the fly: the generator G(z, s)."
+)
+@click.option(
+    "--controller", type=click.Path(path_type=Path), help="Compose on the fly: the image controller."
+)
+@network_conventions
+@click.option(
+    "--coeffs",
+    nargs=2,
+    type=float,
+    default=(-0.74, -0.44),
+    show_default=True,
+    metavar="C1 C2",
+    help="Control law φ = C1·out1 + C2·out2 for a two-output network (ignored for one output).",
+)
+@click.option(
+    "--image-scale",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="With --generator: controller sees scale·G + shift.",
+)
+@click.option("--image-shift", type=float, default=0.5, show_default=True)
+@click.option("--latent-bound", type=float, default=0.8, show_default=True, help="Latent box [-b, b]².")
+@click.option("--grid", nargs=2, type=int, default=(128, 128), show_default=True, metavar="N_P N_THETA")
+@click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="P0 P1")
+@click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="T0 T1")
+@click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
+@click.option(
+    "--tol", type=float, default=1e-4, show_default=True, help="Absolute gap (degrees) to converge."
+)
+@click.option("--max-splits", type=int, default=1000, show_default=True, help="Bisections per bound.")
+@click.option(
+    "--branching", type=click.Choice(["sensitivity", "widest"]), default="sensitivity", show_default=True
+)
+@click.option("--batch-size", type=int, default=2048, show_default=True, help="Sub-boxes per bound call.")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="bounds.npz")
+def cli(
+    network,
+    generator,
+    controller,
+    nnet_normalization,
+    input_scale,
+    coeffs,
+    image_scale,
+    image_shift,
+    latent_bound,
+    grid,
+    p_range,
+    theta_range,
+    cells,
+    tol,
+    max_splits,
+    branching,
+    batch_size,
+    out,
+):
+    """Certified per-cell control bounds [φ_min, φ_max] over a (p, θ) grid × latent box.
+
+    Input order (z1, z2, p, θ). Finished cells are written to --out as they complete (NaN = not yet
+    computed); rerunning with the same settings skips them. The published network, as the paper read it:
+
+    \b
+      verigan bounds --network ../shared/models/published/full_mlp_supervised.nnet
+        --nnet-normalization ignore --input-scale 1 1 6.366468343804353 17.248858791583547
+        --latent-bound 0.8 --grid 128 128 --out bounds.npz
+    """
+    from verigan.optimize import control_bounds
+
+    if (network is None) == (generator is None and controller is None):
+        raise InputError("give either --network, or --generator and --controller")
+    if network is None:
+        if generator is None or controller is None:
+            raise InputError("--generator and --controller go together")
+        from verigan.networks.compose import compose
+
+        g = load_network(generator, nnet_normalization, input_scale)
+        c = load_network(controller, nnet_normalization, None)
+        net = compose(g, c, image_scale=image_scale, image_shift=image_shift)
+        sources = {
+            "generator": str(generator),
+            "generator_sha256": _sha256(generator),
+            "controller": str(controller),
+            "controller_sha256": _sha256(controller),
+        }
+    else:
+        net = load_network(network, nnet_normalization, input_scale)
+        sources = {"network": str(network), "network_sha256": _sha256(network)}
+    if net.n_inputs != 4:
+        raise InputError(f"{network or generator}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
+    if net.n_outputs == 2:
+        net = net.then_affine([list(coeffs)])
+    elif net.n_outputs != 1:
+        raise InputError(f"{network or controller}: {net.n_outputs} outputs; expected φ (1) or (p̂, θ̂) (2)")
+    n_p, n_t = grid
+    if n_p < 1 or n_t < 1:
+        raise InputError(f"--grid must be positive, got {n_p} {n_t}")
+    if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
+        raise InputError("--p-range and --theta-range must be increasing")
+    if not tol > 0 or max_splits < 0 or batch_size < 2:
+        raise InputError("--tol must be > 0, --max-splits >= 0 and --batch-size >= 2")
+    p_edges = np.linspace(p_range[0], p_range[1], n_p + 1)
+    t_edges = np.linspace(theta_range[0], theta_range[1], n_t + 1)
+    settings = {
+        **sources,
+        "nnet_normalization": nnet_normalization,
+        "input_scale": list(input_scale) if input_scale else None,
+        "coeffs": list(coeffs) if net.n_outputs == 1 else None,
+        "image_scale": image_scale if generator else None,
+        "image_shift": image_shift if generator else None,
+        "latent_bound": latent_bound,
+        "grid": [n_p, n_t],
+        "p_range": list(p_range),
+        "theta_range": list(theta_range),
+        "tol": tol,
+        "max_splits": max_splits,
+        "branching": branching,
+        "bounds_version": BOUNDS_VERSION,
+    }
+    settings_hash = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
+    shape = (n_p, n_t)
+    state = _resume(out, settings_hash, shape) or {
+        "phi_min": np.full(shape, np.nan),
+        "phi_max": np.full(shape, np.nan),
+        "gap_min": np.full(shape, np.nan),
+        "gap_max": np.full(shape, np.nan),
+        "converged": np.zeros(shape, dtype=bool),
+        "n_splits_min": np.zeros(shape),
+        "n_splits_max": np.zeros(shape),
+    }
+    sp, st = parse_cells(cells, n_p, n_t)
+    wanted = np.zeros(shape, dtype=bool)
+    wanted[sp, st] = True
+    todo = np.argwhere(wanted & ~np.isfinite(state["phi_min"]))
+    skipped = int(wanted.sum()) - len(todo)
+
+    def save():
+        _write_atomic(
+            out,
+            {
+                "p_edges": p_edges,
+                "theta_edges": t_edges,
+                **state,
+                "settings": np.array(json.dumps(settings, sort_keys=True)),
+                "settings_hash": np.array(settings_hash),
+            },
+        )
+
+    save()
+    click.echo(
+        f"verigan bounds: {len(todo)} cells to compute ({skipped} already in {out}), "
+        f"tol {tol:g}, max {max_splits} splits per bound",
+        err=True,
+    )
+    if len(todo):
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        lo = np.stack([p_edges[todo[:, 0]], t_edges[todo[:, 1]]], axis=1)
+        hi = np.stack([p_edges[todo[:, 0] + 1], t_edges[todo[:, 1] + 1]], axis=1)
+        last_save = [time.monotonic()]
+        start = time.monotonic()
+        with Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            transient=False,
+        ) as bar:
+            task = bar.add_task("cells", total=len(todo))
+
+            def progress(which, part):
+                ip, it = todo[which, 0], todo[which, 1]
+                state["phi_min"][ip, it] = part.phi_min
+                state["phi_max"][ip, it] = part.phi_max
+                state["gap_min"][ip, it] = part.gap_min
+                state["gap_max"][ip, it] = part.gap_max
+                state["converged"][ip, it] = part.converged
+                state["n_splits_min"][ip, it] = part.n_splits[:, 0]
+                state["n_splits_max"][ip, it] = part.n_splits[:, 1]
+                bar.advance(task, len(which))
+                if time.monotonic() - last_save[0] > 2.0:
+                    save()
+                    last_save[0] = time.monotonic()
+
+            control_bounds(
+                net,
+                lo,
+                hi,
+                latent_bound=latent_bound,
+                tol=tol,
+                max_splits=max_splits,
+                branching=branching,
+                batch_size=batch_size,
+                progress=progress,
+            )
+        save()
+        elapsed = time.monotonic() - start
+        click.echo(
+            f"computed {len(todo)} cells in {elapsed:.1f} s ({len(todo) / elapsed:.2f} cells/s)", err=True
+        )
+    done = wanted & np.isfinite(state["phi_min"])
+    conv = state["converged"][done]
+    gaps = np.concatenate([state["gap_min"][done], state["gap_max"][done]])
+    click.echo(
+        f"wrote {out}: {int(done.sum())} cells, both bounds converged in {conv.mean():.1%}"
+        if done.any()
+        else f"wrote {out}"
+    )
+    if done.any():
+        click.echo(f"gap (deg): median {np.median(gaps):.2e}, max {gaps.max():.3g}")
