@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from verigan.networks import load_nnet
+from verigan.networks import PUBLISHED_INPUT_SCALE, load_nnet
 from verigan.observations import calibrate, datasets, render
 from verigan.observations import preprocess as pp
 
@@ -109,6 +109,21 @@ def main(argv=None):
         ct = np.corrcoef(y[rows, 1], sample[rows, 1])[0, 1]
         print(f"{f'{lo}–{hi}°':<12}{rows.sum():>6}  {ep:10.3f} {et:10.3f}  {cp:7.3f} {ct:7.3f}")
     print(f"(always 0: p {np.mean(np.abs(sample[:, 0])):.3f} m, θ {np.mean(np.abs(sample[:, 1])):.3f}°)")
+    generator_path = SHARED / "models" / "published" / "supervised_mlp.nnet"
+    if generator_path.exists():  # for reference: the paper's own model of the images at these states
+        generator = load_nnet(generator_path, normalization="ignore")
+        z = np.random.default_rng(3).uniform(-0.8, 0.8, (len(sample), 2))
+        x = np.c_[z, sample[:, :2]] / np.array(PUBLISHED_INPUT_SCALE)
+        g = (generator.evaluate(x) + 1) / 2  # the factor full_mlp_supervised.nnet folds into its first layer
+        yg = net.evaluate(g)
+        print(
+            "reference: TinyTaxiNet on the published supervised MLP generator, same states, z ~ U[-0.8, 0.8]²"
+        )
+        for lo, hi in ((0, 10), (10, 20), (20, 30)):
+            rows = (np.abs(sample[:, 1]) >= lo) & (np.abs(sample[:, 1]) <= hi)
+            ep = np.mean(np.abs(yg[rows, 0] - sample[rows, 0]))
+            et = np.mean(np.abs(yg[rows, 1] - sample[rows, 1]))
+            print(f"{f'{lo}–{hi}°':<12}{rows.sum():>6}  {ep:10.3f} {et:10.3f}")
 
     speed_states = datasets.sample_states(args.n_speed, 2)
     t0 = time.perf_counter()
