@@ -166,17 +166,26 @@ def test_refine_round_with_the_verifier_on_the_published_network(rng):
         pytest.skip("verigan.optimize.control_bounds is not available yet")
     net = load_nnet(path, normalization="ignore", input_scale=(1, 1, 6.366468343804353, 17.248858791583547))
     net = net.then_affine(np.array([[-0.74, -0.44]]))
-    g = Grid(np.array([0.0, 0.5]), np.array([2.0, 3.0]))
+    g = Grid(np.array([0.0, 0.5, 1.0]), np.array([2.0, 3.0]))
     part = Partition.from_grid(g)
-    nan = np.full(1, np.nan)
-    table = ControlTable(part, nan, nan, nan, nan, np.zeros(1, dtype=bool))
-    step = refine.refine_round(
-        table, np.zeros(1, dtype=bool), net, control_bounds_fn=control_bounds, tol=0.05, max_splits=200
-    )
+    # cell 0: not computed; cell 1: wide stand-in bounds ±20° (checked by sampling below)
+    lo, hi = np.array([np.nan, -20.0]), np.array([np.nan, 20.0])
+    table = ControlTable(part, lo, hi, lo.copy(), hi.copy(), np.zeros(2, dtype=bool))
+    calls = []
+
+    def verifier(*args, **kwargs):
+        calls.append(args[1].shape[0])
+        return control_bounds(*args, **kwargs)
+
+    step = refine.refine_round(table, np.zeros(2, dtype=bool), net, control_bounds_fn=verifier, max_splits=0)
     sub = step.table
-    assert step.verified == 4 and np.isfinite(sub.phi_min).all() and (sub.phi_min <= sub.phi_max).all()
-    for c in range(4):
-        z = rng.uniform(-0.8, 0.8, (500, 2))
-        s = rng.uniform(sub.partition.lower[c], sub.partition.upper[c], (500, 2))
+    assert calls == [8] and step.verified == 8
+    _, parent, _ = refine.split_cells(part, step.split)
+    # without splits the bounds are far wider than 90°: unknown under the uncomputed parent, else the parent's
+    assert np.isnan(sub.phi_min[parent == 0]).all()
+    np.testing.assert_array_equal(sub.phi_min[parent == 1], -20.0)
+    z = rng.uniform(-0.8, 0.8, (200, 2))
+    for c in np.flatnonzero(parent == 1):
+        s = rng.uniform(sub.partition.lower[c], sub.partition.upper[c], (200, 2))
         phi = net.evaluate(np.concatenate([z, s], axis=1))[:, 0]
-        assert (phi >= sub.phi_min[c]).all() and (phi <= sub.phi_max[c]).all()
+        assert (np.abs(phi) < 20).all()  # the stand-in parent bounds hold (so the test itself is sound)

@@ -9,6 +9,7 @@ sub-cells for N rounds with the network (beyond the paper).
 from __future__ import annotations
 
 import hashlib
+import sys
 import time
 from pathlib import Path
 
@@ -284,16 +285,19 @@ def _refine(
     shares = [refine.safe_area_share(table.partition, safe)]
     seconds, verified, cells = [], [], [table.partition.n_cells]
     for k in range(1, rounds + 1):
+        which = refine.select_cells(table, safe, max_cells=max_cells)
         start = time.perf_counter()
-        step = refine.refine_round(
-            table,
-            safe,
-            net,
-            latent_bound=latent_bound,
-            tol=tol,
-            max_splits=max_splits,
-            max_cells=max_cells,
-        )
+        with click.progressbar(length=4 * which.size, label=f"refine {k}", file=sys.stderr) as bar:
+            step = refine.refine_round(
+                table,
+                safe,
+                net,
+                which=which,
+                latent_bound=latent_bound,
+                tol=tol,
+                max_splits=max_splits,
+                progress=lambda cells, _bounds: bar.update(len(cells)),
+            )
         elapsed = time.perf_counter() - start
         if step.verified == 0:
             click.echo(f"refine {k}    nothing left to refine")

@@ -4,7 +4,8 @@ A round takes the cells P1 left inconclusive on the runway (unknown cells and th
 boxes first, at most ``max_cells`` of them), splits each at its midpoint in p and θ (as the paper's kd-tree
 ``split!`` does), computes control bounds for the four sub-cells with the verifier and intersects them with
 the parent's bounds (both are sound over the sub-cell, so the intersection is too; a sub-cell the verifier
-could not bound keeps its parent's bounds). The refined partition keeps every other cell; P1 on it
+could not bound keeps its parent's bounds; one whose bounds still reach |φ| ≥ 90°, where the corner rule
+does not apply, is left unknown). The refined partition keeps every other cell; P1 on it
 (`verigan.reach.p1.solve` over `verigan.reach.successors.successor_graph`, which handles cells of different
 sizes) can only certify more: each sub-cell's successor box lies inside its parent's, so a region safe before
 stays safe.
@@ -105,6 +106,7 @@ def refine_round(
     tol: float = 1e-4,
     max_splits: int = 1000,
     max_cells: int | None = None,
+    which: IntArray | None = None,
     progress=None,
 ) -> RoundResult:
     """One round: select inconclusive cells, split them, bound the sub-cells, return the refined table.
@@ -115,8 +117,11 @@ def refine_round(
         control_bounds_fn: the verifier (default `verigan.optimize.control_bounds`); latent_bound, tol,
             max_splits and progress are passed on to it.
         max_cells: split at most this many cells (largest successor boxes first).
+        which: the cells to split, if already chosen (`select_cells`; ``safe`` and ``max_cells`` then unused).
     """
-    which = select_cells(table, safe, max_cells=max_cells)
+    if which is None:
+        which = select_cells(table, safe, max_cells=max_cells)
+    which = np.asarray(which, dtype=np.int64)
     if which.size == 0:
         return RoundResult(table, which, 0)
     if control_bounds_fn is None:
@@ -151,6 +156,9 @@ def refine_round(
             f"θ ∈ [{part.lower[k, 1]:g}, {part.upper[k, 1]:g}]° are disjoint from its parent's: "
             "one of them is unsound"
         )
+    # bounds reaching |φ| ≥ 90° say nothing the corner rule can use: leave such a sub-cell unknown (failing)
+    useless = idx[(np.abs(phi_min[idx]) >= 90.0) | (np.abs(phi_max[idx]) >= 90.0)]
+    phi_min[useless] = phi_max[useless] = np.nan
     gap_min[idx], gap_max[idx] = _column(res.gap_min, idx.size), _column(res.gap_max, idx.size)
     converged[idx] = np.asarray(res.converged, dtype=bool).reshape(idx.size)
     refined = ControlTable(part, phi_min, phi_max, gap_min, gap_max, converged)
