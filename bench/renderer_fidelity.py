@@ -2,10 +2,10 @@
 
 Prints, for the calibration run (``..._clear_1_*``) and the held-out run (``..._clear_2_*``) of
 ``../shared/xplane/smaller_ims``: TinyTaxiNet's MAE of p̂ (m) and θ̂ (deg) on the real frames and on renders
-at
-their labelled states, and the mean absolute 8×16 pixel difference real vs rendered; then TinyTaxiNet's MAE on
-renders over the paper's state range (p ∈ [−11, 11] m, θ ∈ [−30, 30]°, downtrack ∈ [322, 522] m) per |θ| band;
-then the render throughput. Writes a contact sheet PNG (real capture | render | real 8×16 | rendered 8×16).
+at their labelled states, and the mean absolute 8×16 pixel difference real vs rendered; then TinyTaxiNet's MAE
+on renders over the paper's state range (p ∈ [−11, 11] m, θ ∈ [−30, 30]°, downtrack ∈ [322, 522] m) per |θ|
+band; then the render throughput. Writes a contact sheet PNG (real capture | render | real 8×16 | rendered
+8×16).
 
     .venv/bin/python bench/renderer_fidelity.py [--n-range 2000] [--n-speed 1000] [--seeds 5] [--sheet F.png]
 """

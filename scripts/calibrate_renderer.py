@@ -5,21 +5,21 @@
 Three steps (about 10 minutes on 2 cores):
 
 1. Start from a **measured camera**. On the near-straight frames (|θ| < 4°) of
-   ``../shared/xplane/smaller_ims``, straight lines fitted to the edge-line paint give the image slope
-   dx/dy = L cos(pitch) / h of a ground line at lateral distance L from a camera at height h. The right
-   edge's slope against p (≈ 2.7 at p = −7.1 m, 4.6 at −3.2 m, 9.7 at +5.8 m) gives h ≈ 1.85 m and
-   (edge − camera offset) ≈ 12.2 m; the left edge's gives (edge + offset) ≈ 20 m, so the camera is ≈ 3.9 m
-   right of the reference point and the edge lines ≈ 16 m from the centreline. The two edges meet at
-   (202, 62) of the 430×240 frame (yaw ≈ −2°, pitch ≈ 9°), and the vanishing point moves ≈ 6.3 px per
-   degree of θ (focal ≈ 362 px, field of view ≈ 61°).
+   ``../shared/xplane/smaller_ims``, straight lines fitted to the edge-line paint give the image slope dx/dy =
+   L cos(pitch) / h of a ground line at lateral distance L from a camera at height h. The right edge's slope
+   against p (≈ 2.7 at p = −7.1 m, 4.6 at −3.2 m, 9.7 at +5.8 m) gives h ≈ 1.85 m and (edge − camera offset) ≈
+   12.2 m; the left edge's gives (edge + offset) ≈ 20 m, so the camera is ≈ 3.9 m right of the reference point
+   and the edge lines ≈ 16 m from the centreline. The two edges meet at (202, 62) of the 430×240 frame (yaw ≈
+   −2°, pitch ≈ 9°), and the vanishing point moves ≈ 6.3 px per degree of θ (focal ≈ 362 px, field of view ≈
+   61°).
 2. `calibrate.fit_geometry` then `calibrate.fit_appearance` on the run-1 frames (run 2 held out).
 3. **The clean stretch.** The real frames lie at downtrack 48–87 m, where tyre marks are heavy; the paper's
    data lie at 322–522 m, where there are none to fit. The published supervised MLP generator
    (``../shared/models/published/supervised_mlp.nnet``, image = (G(z, s) + 1) / 2 — the factor the fused
-   ``full_mlp_supervised.nnet`` folds into its first layer) is the paper's model of the X-Plane images
-   there: ``tyre_clean`` (the tyre-mark density past ``tyre_heavy_end``) is chosen on a grid to minimise the
-   mean absolute difference between its mean image over z and the renders' mean over downtrack 322–522 m
-   at a 5 × 5 grid of (p, θ).
+   ``full_mlp_supervised.nnet`` folds into its first layer) is the paper's model of the X-Plane images there:
+   ``tyre_clean`` (the tyre-mark density past ``tyre_heavy_end``) is chosen on a grid to minimise the mean
+   absolute difference between its mean image over z and the renders' mean over downtrack 322–522 m at a 5 × 5
+   grid of (p, θ).
 
 Prints the TinyTaxiNet MAE on real frames vs renders (both runs) for the record.
 """

@@ -127,3 +127,18 @@ def test_shipped_parameters_load():
 
 def test_empty_states():
     assert render.render(np.zeros((0, 3)), seed=0).shape == (0, 8, 16)
+
+
+def test_prepared_scene_gives_the_same_images():
+    params = render.default_params()
+    scene = render.prepare(params)
+    np.testing.assert_array_equal(render.render(STATES, seed=5, params=scene), render.render(STATES, seed=5))
+    np.testing.assert_array_equal(
+        render.render_capture(STATES[:1], seed=5, params=scene), render.render_capture(STATES[:1], seed=5)
+    )
+    with pytest.raises(InputError, match="ss = 3 differs"):
+        render.render(STATES, seed=0, params=scene, ss=3)
+    with pytest.raises(InputError, match="expected RendererParams or a Scene"):
+        render.render(STATES, seed=0, params={"cam_height": 2.0})
+    with pytest.raises(InputError, match="ss = 0"):
+        render.prepare(params, ss=0)

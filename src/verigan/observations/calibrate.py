@@ -5,14 +5,14 @@
    pixels between the real frames' bright paint pixels (`paint_mask`) and the modelled edge lines and
    centreline at the labelled states. Line positions pin the geometry far better than 8×16 blocks do.
 2. **Appearance** (`fit_appearance`): gray levels, centreline width and phase, haze, tyre-mark strength and
-   spread, image noise. Objective `pixel_error`: the mean squared difference between the real 8×16
-   TinyTaxiNet inputs and the renders at the same labelled states, with the per-image nuisance off (gain,
-   offset and tyre-strength spread 0; the noise texture kept, since it shifts the brightest-16 block means)
-   and one fixed seed, so that the objective is a deterministic function of the parameters.
+   spread, image noise. Objective `pixel_error`: the mean squared difference between the real 8×16 TinyTaxiNet
+   inputs and the renders at the same labelled states, with the per-image nuisance off (gain, offset and
+   tyre-strength spread 0; the noise texture kept, since it shifts the brightest-16 block means) and one fixed
+   seed, so that the objective is a deterministic function of the parameters.
 
-Optimiser for both: scipy's Nelder–Mead (adaptive), each parameter scaled by a typical step
-(`GEOMETRY`, `APPEARANCE`), the initial simplex one step along each. Nelder–Mead only refines: start it from
-a measured camera (``scripts/calibrate_renderer.py`` does, and documents the measurement).
+Optimiser for both: scipy's Nelder–Mead (adaptive), each parameter scaled by a typical step (`GEOMETRY`,
+`APPEARANCE`), the initial simplex one step along each. Nelder–Mead only refines: start it from a measured
+camera (``scripts/calibrate_renderer.py`` does, and documents the measurement).
 
 Held-out check: the frames are split by trajectory — ``..._clear_1_*`` fits, ``..._clear_2_*`` is only
 reported — so the fit is not judged on the images it saw.

@@ -62,9 +62,8 @@ def read_xplane_folder(path) -> tuple[np.ndarray, np.ndarray]:
     """Read an X-Plane PNG folder with ``labels.csv`` and preprocess every image for TinyTaxiNet.
 
     Arguments: ``path`` a folder holding ``labels.csv`` (columns ``image_filename`` and `LABEL_COLUMNS`) and
-    the
-    PNGs it names: 1720×960 or 430×240 RGB grabs, or 360×200 captures (which skip the row cut).
-    Returns (images float32 (N, 8, 16), states float64 (N, 3) rows (p m, θ deg, downtrack m)).
+    the PNGs it names: 1720×960 or 430×240 RGB grabs, or 360×200 captures (which skip the row cut). Returns
+    (images float32 (N, 8, 16), states float64 (N, 3) rows (p m, θ deg, downtrack m)).
     """
     captures, states = read_xplane_captures(path)
     return pp.from_capture(captures), states

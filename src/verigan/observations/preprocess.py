@@ -11,8 +11,8 @@ The pipeline (NASA ULI X-Plane simulator, as used by the paper):
 6. subtract the image mean, add 0.5, clip to [0, 1].
 
 A renderer only has to produce step 1's capture (`from_capture`); real grabs of any of the known sizes go
-through
-`from_screenshot`. Both return float32 (N, 8, 16), the network reads them flattened row-major (N, 128).
+through `from_screenshot`. Both return float32 (N, 8, 16), the network reads them flattened row-major (N,
+128).
 """
 
 from __future__ import annotations
@@ -85,8 +85,7 @@ def blocks_to_observation(resized: np.ndarray) -> np.ndarray:
     8, 16).
 
     Each 16×16 block becomes the mean of its 16 largest values; then each image has its mean subtracted and
-    0.5
-    added, and is clipped to [0, 1] — so the network sees contrast, not absolute brightness.
+    0.5 added, and is clipped to [0, 1] — so the network sees contrast, not absolute brightness.
     """
     resized = np.asarray(resized, dtype=np.float64)
     n = resized.shape[0]
@@ -108,8 +107,7 @@ def preprocess(images: np.ndarray) -> np.ndarray:
     """TinyTaxiNet inputs of a batch of grabs or captures.
 
     Arguments: ``images`` uint8, either RGB grabs (N, H, W, 3) of one of `SCREENSHOT_SIZES` (or (N, 200, 360,
-    3)
-    RGB captures) or grayscale captures (N, 200, 360). Returns float32 (N, 8, 16) in [0, 1].
+    3) RGB captures) or grayscale captures (N, 200, 360). Returns float32 (N, 8, 16) in [0, 1].
     """
     images = np.asarray(images)
     if images.ndim == 3:

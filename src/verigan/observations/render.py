@@ -1,28 +1,25 @@
 """A ray-cast renderer of the right-wing camera's view of a flat runway → TinyTaxiNet observations.
 
 The camera is a pinhole rigidly mounted on the aircraft (lateral offset, forward offset, height, yaw, pitch,
-roll,
-horizontal field of view). The aircraft moves on a flat ground plane; its state is (p, θ, downtrack):
+roll, horizontal field of view). The aircraft moves on a flat ground plane; its state is (p, θ, downtrack):
 
 * ``p``: crosstrack position, metres, positive to the **left** of the centreline (X-Plane's convention in the
   NASA ULI labels; the steering law φ = −0.74 p̂ − 0.44 θ̂ steers right for positive p);
-* ``theta``: heading error, degrees, positive with the nose rotated **left** (counter-clockwise seen from
-  above);
+* ``theta``: heading error, degrees, positive with the nose rotated **left** (counter-clockwise from above);
 * ``downtrack``: distance from the runway-04 threshold along the runway, metres.
 
 Because pose only changes by a rotation about the vertical and a translation in the plane, each pixel's ground
 hit point is fixed in the aircraft frame: it is computed once per parameter set (`_Rays`), and rendering a
-state
-is a rigid motion of those points into runway coordinates (u lateral, right positive; v downtrack) followed by
-shading: asphalt with tyre-mark streaks whose density depends on v, edge lines, centreline dashes,
-touchdown-zone
-bars, shoulders and grass, distance haze, sky above the horizon. Each pixel is supersampled (``ss`` × ``ss``),
-the capture is rounded to uint8 and goes through exactly TinyTaxiNet's preprocessing
-(`preprocess.from_capture`).
+state is a rigid motion of those points into runway coordinates (u lateral, right positive; v downtrack)
+followed by shading: asphalt with tyre-mark streaks whose density depends on v, edge lines, centreline dashes,
+touchdown-zone bars, shoulders and grass, distance haze, sky above the horizon. Pixels whose ground footprint
+exceeds `FAR_FOOTPRINT` (the far rows, where markings and streaks would alias) are supersampled ``ss`` ×
+``ss``, the near rows need one sample (their footprint is a few cm); the capture is rounded to uint8 and goes
+through exactly TinyTaxiNet's preprocessing (`preprocess.from_capture`).
 
 Nuisance variation (what a generator's latent space has to learn) comes from a ``seed``: overall gain and
-offset,
-tyre-mark strength and a second streak pattern blended in, image noise. Rendering is deterministic for a seed.
+offset, tyre-mark strength and a second streak pattern blended in, image noise. Rendering is deterministic for
+a seed.
 """
 
 from __future__ import annotations
@@ -50,8 +47,7 @@ class RendererParams:
     """Camera and scene parameters. Lengths in metres, angles in degrees, gray levels in 0–255.
 
     The camera model is for the full X-Plane frame (`FULL_FRAME`); the capture is its rows [57.5, 240) resized
-    to
-    360×200, as TinyTaxiNet's preprocessing does with a real grab.
+    to 360×200, as TinyTaxiNet's preprocessing does with a real grab.
     """
 
     # camera, in the aircraft frame (x forward, y right, z down) at the reference point where p is measured
@@ -154,8 +150,7 @@ class _Rays:
     """Ground hits of each supersample in the aircraft frame, for one parameter set and one pixel region.
 
     Sample arrays have shape (H, ss, W, ss) so that per-pixel terms (H, 1, W, 1) broadcast onto them and the
-    box
-    filter is a sum over axes 1 and 3.
+    box filter is a sum over axes 1 and 3.
     """
 
     x: np.ndarray
@@ -275,10 +270,8 @@ class _Lateral:
     sample).
 
     ``table`` is float32 (n, 4): surface gray level (asphalt, edge-line paint, shoulder, grass), the
-    centreline's
-    extra gray level (paint − asphalt inside the stripe, 0 elsewhere), and the two tyre-streak darkness
-    profiles
-    (0 off the runway). Beyond the table's ends the ground is grass.
+    centreline's extra gray level (paint − asphalt inside the stripe, 0 elsewhere), and the two tyre-streak
+    darkness profiles (0 off the runway). Beyond the table's ends the ground is grass.
     """
 
     u_min: float
@@ -442,31 +435,68 @@ def _bands(params: RendererParams, rows: tuple[int, int], cols: tuple[int, int],
     return bands
 
 
-def _render(states, seed, params, ss, rows, cols, batch, progress, finish: Callable):
-    states = _check_states(states)
+@dataclass(frozen=True)
+class Scene:
+    """Everything `render` precomputes for one parameter set: rays of the crop, lateral table, noise bank.
+
+    Build it once with `prepare` and pass it as ``params`` to render many small batches (a closed-loop
+    simulation renders one batch per control step): the setup (~50 ms) is then paid once.
+    """
+
+    params: RendererParams
+    ss: int
+    crop_bands: tuple[_Rays, ...]
+    lateral: _Lateral
+    noise: np.ndarray
+    """Unit Gaussian noise fields over the capture, float32 (8, 200, 360), from ``texture_seed + 1``."""
+
+
+def prepare(params: RendererParams | None = None, *, ss: int = 2) -> Scene:
+    """Precompute a `Scene` for ``params`` (default: the calibrated `default_params`), ``ss`` supersamples."""
     params = default_params() if params is None else params
-    rng = np.random.default_rng(seed)
-    bands = _bands(params, rows, cols, ss)
-    h, w = rows[1] - rows[0], cols[1] - cols[0]
-    lateral = _lateral(params)
+    if not isinstance(params, RendererParams):
+        raise InputError(f"params: expected RendererParams or a Scene, got {type(params).__name__}")
+    if int(ss) < 1:
+        raise InputError(f"ss = {ss}: supersamples per pixel side must be ≥ 1")
+    left, top, right, bottom = pp.CROP_BOX
     cap_w, cap_h = pp.CAPTURE_SIZE
-    noise = (
-        np.random.default_rng(params.texture_seed + 1).standard_normal((8, cap_h, cap_w)).astype(np.float32)
+    noise = np.random.default_rng(params.texture_seed + 1).standard_normal((8, cap_h, cap_w))
+    return Scene(
+        params=params,
+        ss=int(ss),
+        crop_bands=tuple(_bands(params, (top, bottom), (left, right), int(ss))),
+        lateral=_lateral(params),
+        noise=noise.astype(np.float32),
     )
+
+
+def _scene(params, ss) -> Scene:
+    if isinstance(params, Scene):
+        if ss is not None and int(ss) != params.ss:
+            raise InputError(f"ss = {ss} differs from the prepared scene's ss = {params.ss}")
+        return params
+    return prepare(params, ss=2 if ss is None else ss)
+
+
+def _render(states, seed, scene: Scene, bands, batch, progress, finish: Callable):
+    states = _check_states(states)
+    rng = np.random.default_rng(seed)
     n = states.shape[0]
-    nuis = _nuisance(params, n, rng, noise.shape[0])
+    nuis = _nuisance(scene.params, n, rng, scene.noise.shape[0])
     outputs = []
     for start in range(0, n, batch):
         stop = min(start + batch, n)
         part = _Nuisance(*(getattr(nuis, f.name)[start:stop] for f in fields(_Nuisance)))
         gray = np.concatenate(
-            [_shade(r, states[start:stop], params, part, lateral, noise) for r in bands], axis=1
+            [_shade(r, states[start:stop], scene.params, part, scene.lateral, scene.noise) for r in bands],
+            axis=1,
         )
         outputs.append(finish(np.clip(np.rint(gray), 0, 255).astype(np.uint8)))
         if progress is not None:
             progress(stop, n)
     if not outputs:
-        return finish(np.zeros((0, h, w), dtype=np.uint8))
+        h = sum(r.shape[0] for r in bands)
+        return finish(np.zeros((0, h, bands[0].shape[1]), dtype=np.uint8))
     return np.concatenate(outputs)
 
 
@@ -474,53 +504,55 @@ def render_capture(
     states,
     *,
     seed: int | np.random.Generator | None = 0,
-    params: RendererParams | None = None,
-    ss: int = 2,
+    params: RendererParams | Scene | None = None,
+    ss: int | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
-    """The full 360×200 grayscale captures of states (for figures and for `preprocess.from_capture`).
+    """The full 360×200 grayscale captures of states (for figures, and for `preprocess.from_capture`).
 
-    Arguments: ``states`` (N, 3) rows (p m, θ deg, downtrack m); ``seed`` for the nuisance variation;
-    ``params``
-    (default: the calibrated `default_params`); ``ss`` supersamples per pixel side. Returns uint8 (N, 200,
-    360).
+    Arguments as for `render`. Returns uint8 (N, 200, 360). ``preprocess.from_capture`` of the result equals
+    `render` for the same seed.
     """
+    scene = _scene(params, ss)
     cap_w, cap_h = pp.CAPTURE_SIZE
-    return _render(states, seed, params, ss, (0, cap_h), (0, cap_w), 32, progress, lambda g: g)
+    bands = _bands(scene.params, (0, cap_h), (0, cap_w), scene.ss)
+    return _render(states, seed, scene, bands, 32, progress, lambda g: g)
 
 
 def render(
     states,
     *,
     seed: int | np.random.Generator | None = 0,
-    params: RendererParams | None = None,
-    ss: int = 2,
+    params: RendererParams | Scene | None = None,
+    ss: int | None = None,
     batch: int = 64,
     progress: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
-    """TinyTaxiNet observations of states: render, then TinyTaxiNet's preprocessing.
+    """TinyTaxiNet observations of states: render the capture, then TinyTaxiNet's preprocessing.
 
-    Arguments: ``states`` (N, 3) rows (p m, θ deg, downtrack m); ``seed`` (int or Generator) for the nuisance
-    variation — the result is deterministic for a seed and does not depend on ``batch``; ``params`` (default:
-    the
-    calibrated `default_params`); ``ss`` supersamples per pixel side; ``progress(done, total)`` is called
-    after
-    each batch. Returns float32 (N, 8, 16) in [0, 1].
+    Arguments:
+        states: (N, 3) rows (p m, θ deg, downtrack m). seed: int or ``np.random.Generator`` for the nuisance
+        variation; the result is deterministic for a
+            seed and does not depend on ``batch``.
+        params: `RendererParams` (default: the calibrated `default_params`), or a `Scene` from `prepare`
+            to reuse its precomputation across calls.
+        ss: supersamples per pixel side in the far rows (default 2; must match a given `Scene`). progress:
+        ``progress(done, total)``, called after each batch.
+
+    Returns: float32 (N, 8, 16) in [0, 1], the network reads them flattened row-major.
 
     Only the capture pixels inside TinyTaxiNet's crop are rendered: the crop discards the others, so the
-    result
-    equals ``preprocess.from_capture(render_capture(...))`` for the same seed.
+    result equals ``preprocess.from_capture(render_capture(...))`` for the same seed.
     """
-    left, top, right, bottom = pp.CROP_BOX
+    scene = _scene(params, ss)
 
     def finish(gray):
         if len(gray) == 0:
             return np.zeros((0, *pp.OBSERVATION_SHAPE), dtype=np.float32)
         return pp.blocks_to_observation(np.stack([pp.resize_cropped(g) for g in gray]))
 
-    return _render(states, seed, params, ss, (top, bottom), (left, right), batch, progress, finish).reshape(
-        -1, *pp.OBSERVATION_SHAPE
-    )
+    out = _render(states, seed, scene, scene.crop_bands, batch, progress, finish)
+    return out.reshape(-1, *pp.OBSERVATION_SHAPE)
 
 
 def with_params(params: RendererParams, **changes) -> RendererParams:
