@@ -67,9 +67,17 @@ def test_objective_bound_is_sound_and_not_above_the_milp_optimum_plus_looseness(
     lo, hi = _boxes(rng, 1, 3, 0.8)
     c = rng.normal(size=(1, 2))
     exact = milp_maximum(net, lo[0], hi[0], c[0])
-    bound, coef = objective_upper(Layers.of(net), lo, hi, c)
-    assert bound[0] >= exact - 1e-9
-    assert coef.shape == (1, 3)
+    ob = objective_upper(Layers.of(net), lo, hi, c)
+    assert ob.bound[0] >= exact - 1e-9
+    assert ob.gradient.shape == ob.direction.shape == (1, 3)
+    # the gradient bound dominates finite differences inside the box
+    x = lo[0] + (hi[0] - lo[0]) * (0.01 + 0.98 * rng.uniform(size=(200, 3)))
+    h = 1e-6
+    for d in range(3):
+        step = np.zeros(3)
+        step[d] = h
+        fd = np.abs((net.evaluate(x + step) - net.evaluate(x)) @ c[0]) / h
+        assert np.all(fd <= ob.gradient[0, d] * (1 + 1e-6) + 1e-6)
     sampled = (net.evaluate(_samples(rng, lo, hi, 2000))[0] @ c[0]).max()
     assert sampled <= exact + 1e-7
 

@@ -44,11 +44,17 @@ class Layers:
     weights: tuple[Array, ...]
     biases: tuple[Array, ...]
     abs_weights: tuple[Array, ...]
+    transposed: tuple[Array, ...]
 
     @classmethod
     def of(cls, network: Network) -> Layers:
         fused = network.fused() if network.has_transforms else network
-        return cls(fused.weights, fused.biases, tuple(np.abs(w) for w in fused.weights))
+        return cls(
+            fused.weights,
+            fused.biases,
+            tuple(np.abs(w) for w in fused.weights),
+            tuple(np.ascontiguousarray(w.T) for w in fused.weights),
+        )
 
     @property
     def n_inputs(self) -> int:

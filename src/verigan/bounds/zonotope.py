@@ -57,7 +57,9 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array) -> ZonotopePa
     post_l, post_u = lower, upper
     preactivations = []
     last = len(layers.weights) - 1
-    for k, (w, b, w_abs) in enumerate(zip(layers.weights, layers.biases, layers.abs_weights, strict=True)):
+    for k, (w, b, w_abs, w_t) in enumerate(
+        zip(layers.weights, layers.biases, layers.abs_weights, layers.transposed, strict=True)
+    ):
         m = w.shape[0]
         centre = centre @ w.T + b
         g = generators.shape[0]
@@ -66,8 +68,7 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array) -> ZonotopePa
         np.matmul(generators.reshape(g * batch, -1), w.T, out=out[:g].reshape(g * batch, m))
         if extra:
             mu, neuron = pending
-            np.take(w.T, neuron, axis=0, out=out[g:])
-            out[g:] *= mu[:, :, None]
+            np.multiply(w_t[neuron], mu[:, :, None], out=out[g:])
         generators = out
         box_centre = ((post_l + post_u) / 2) @ w.T + b
         box_radius = ((post_u - post_l) / 2) @ w_abs.T
