@@ -19,7 +19,8 @@ Three steps (about 10 minutes on 2 cores):
    ``full_mlp_supervised.nnet`` folds into its first layer) is the paper's model of the X-Plane images there:
    ``tyre_clean`` (the tyre-mark density past ``tyre_heavy_end``) is chosen on a grid to minimise the mean
    absolute difference between its mean image over z and the renders' mean over downtrack 322–522 m at a 5 × 5
-   grid of (p, θ).
+   grid of (p, θ), plus the difference in per-image contrast (mean standard deviation of an image).
+   ``--from-params`` reruns only this step.
 
 Prints the TinyTaxiNet MAE on real frames vs renders (both runs) for the record.
 """
@@ -63,17 +64,31 @@ def generator_mean_images(generator, grid: np.ndarray, n_latent: int = 32) -> np
 
 
 def fit_tyre_clean(params, generator) -> tuple[float, dict]:
-    """Step 3: the ``tyre_clean`` in `TYRE_CLEAN_GRID` whose clean-stretch renders best match the
-    generator."""
+    """Step 3: the ``tyre_clean`` in `TYRE_CLEAN_GRID` whose clean-stretch renders best match G.
+
+    Error = mean absolute difference of the mean images (G over z, renders over downtrack 322–522 m) at a
+    5 × 5 grid of (p, θ), plus the absolute difference of the mean per-image standard deviation (contrast).
+    """
     grid = np.array([(p, t) for p in np.linspace(-10, 10, 5) for t in np.linspace(-25, 25, 5)])
     target = generator_mean_images(generator, grid)
+    target_std = generator_image_std(generator, grid)
     states = np.repeat(np.c_[grid, np.zeros(len(grid))], 8, axis=0)
     states[:, 2] = np.tile(np.linspace(322, 522, 8), len(grid))
     errors = {}
     for value in TYRE_CLEAN_GRID:
         rendered = render.render(states, seed=0, params=replace(params, tyre_clean=value))
-        errors[value] = float(np.mean(np.abs(rendered.reshape(len(grid), 8, 8, 16).mean(axis=1) - target)))
+        mean_error = np.mean(np.abs(rendered.reshape(len(grid), 8, 8, 16).mean(axis=1) - target))
+        std_error = abs(rendered.reshape(len(rendered), -1).std(axis=1).mean() - target_std)
+        errors[value] = float(mean_error + std_error)
     return min(errors, key=errors.get), errors
+
+
+def generator_image_std(generator, grid: np.ndarray, n_latent: int = 8) -> float:
+    """Mean over (p, θ) in ``grid`` and z ~ U[−1, 1]² of the standard deviation of one generated image."""
+    z = np.random.default_rng(1).uniform(-1, 1, (n_latent, 2))
+    scale = np.array(PUBLISHED_INPUT_SCALE)
+    x = np.concatenate([np.c_[z, np.full(n_latent, p), np.full(n_latent, t)] for p, t in grid]) / scale
+    return float(((generator.evaluate(x) + 1) / 2).std(axis=1).mean())
 
 
 def main(argv=None) -> None:
@@ -82,6 +97,7 @@ def main(argv=None) -> None:
         "--out", type=Path, default=ROOT / "src" / "verigan" / "data" / "renderer_params.json"
     )
     parser.add_argument("--maxiter", type=int, default=600)
+    parser.add_argument("--from-params", type=Path, default=None, help="skip steps 1-2: start step 3 here")
     args = parser.parse_args(argv)
     folder = SHARED / "xplane" / "smaller_ims"
     captures, states = datasets.read_xplane_captures(folder)
@@ -89,16 +105,22 @@ def main(argv=None) -> None:
     fit_rows = calibrate.split_by_run(folder)
     t0 = time.time()
 
-    params = replace(render.RendererParams(), **MEASURED)
-    params = calibrate.fit_geometry(states[fit_rows], captures[fit_rows], params, maxiter=args.maxiter)
-    print("geometry: " + ", ".join(f"{k} {getattr(params, k):.3f}" for k in calibrate.GEOMETRY))
-    params = calibrate.fit_appearance(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
-    print("appearance: " + ", ".join(f"{k} {getattr(params, k):.3f}" for k in calibrate.APPEARANCE))
+    if args.from_params is None:
+        params = replace(render.RendererParams(), **MEASURED)
+        params = calibrate.fit_geometry(states[fit_rows], captures[fit_rows], params, maxiter=args.maxiter)
+        print("geometry: " + ", ".join(f"{k} {getattr(params, k):.3f}" for k in calibrate.GEOMETRY))
+        params = calibrate.fit_appearance(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
+        print("appearance: " + ", ".join(f"{k} {getattr(params, k):.3f}" for k in calibrate.APPEARANCE))
+    else:
+        values = json.loads(args.from_params.read_text())
+        params = render.RendererParams.from_dict(values, source=str(args.from_params))
     print(f"pixel mse (run 1) {calibrate.pixel_error(params, states[fit_rows], images[fit_rows]):.5f}")
 
     generator = load_nnet(SHARED / "models" / "published" / "supervised_mlp.nnet", normalization="ignore")
     best, errors = fit_tyre_clean(params, generator)
-    print("tyre_clean vs generator mean images: " + ", ".join(f"{k:g}: {v:.4f}" for k, v in errors.items()))
+    print(
+        "tyre_clean vs G (mean image + contrast): " + ", ".join(f"{k:g}: {v:.4f}" for k, v in errors.items())
+    )
     params = replace(params, tyre_clean=best)
 
     net = load_nnet(SHARED / "models" / "published" / "TinyTaxiNet.nnet", normalization="ignore")
