@@ -1,13 +1,11 @@
 """Generator and controller quality on held-out renders (not a test: prints figures, writes plots).
 
-For each held-out image o with state s: the sampling-based nearest-generated-image distance
-min_z ‖(G(z, s) + 1)/2 − o‖₂ over a grid of z in the latent box [−0.8, 0.8]² (images in the
-controller's [0, 1]),
-for the supervised and the adversarial MLP generator; their recall curves (fraction of images
-within r), recall
-at r_max = 1.0; a sample grid (rows: held-out states, first column the render, then G at fixed z) where mode
-collapse shows as identical columns; and the shipped controller's MAE beside the published TinyTaxiNet's
-(normalisation ignored) on the same renders.
+For each held-out image o with state s: the sampling-based nearest-generated-image distance min_z
+‖(G(z, s) + 1)/2 − o‖₂ over a grid of z in the latent box [−0.8, 0.8]² (images in the controller's
+[0, 1]), for the supervised and the adversarial MLP generator; their recall curves (fraction of
+images within r), recall at r_max = 1.0; a sample grid (rows: held-out states, first column the
+render, then G at fixed z) where mode collapse shows as identical columns; and the shipped
+controller's MAE beside the published TinyTaxiNet's (normalisation ignored) on the same renders.
 
     .venv/bin/python bench/generator_quality.py --heldout /work/runs/heldout.h5 --out /work/runs/quality
 

@@ -1,9 +1,9 @@
 """The TinyTaxiNet image controller: 128 → 16 → 8 → 8 → 2 ReLU network from an 8×16 image to (p̂ m, θ̂ deg).
 
 Trained by mean-squared error on (p/σ_p, θ/σ_θ) so that both outputs weigh alike; the σ are folded
-into the last
-layer on export, so the exported `Network` reads images in [0, 1] (flattened row-major) and outputs metres and
-degrees with no header transforms, like the published TinyTaxiNet.nnet.
+into the last layer on export, so the exported `Network` reads images in [0, 1] (flattened row-
+major) and outputs metres and degrees with no header transforms, like the published
+TinyTaxiNet.nnet.
 """
 
 from __future__ import annotations

@@ -10,13 +10,11 @@ Two ways to train the same MLP (4 → 256×4 → 128, ReLU), as in the paper:
   every step.
 * adversarial — train the MLP as a GAN generator against a copy of the pretrained discriminator.
 
-The exported `Network` takes physical inputs (z1, z2, p m, θ deg): the state scaling is its input transform
-(input_scale (1, 1, σ_p, σ_θ)) and its domain is [−1, 1]² × [−11, 11] × [−30, 30], so an NNet
-written from it loads
-correctly with standard ``apply`` normalisation — and, since its means are 0, equally with ``ignore`` plus
-``--input-scale 1 1 σ_p σ_θ``. Output: g ∈ [−1, 1]-convention pixels (8×16 row-major); the
-controller's image is
-(g + 1)/2.
+The exported `Network` takes physical inputs (z1, z2, p m, θ deg): the state scaling is its input
+transform (input_scale (1, 1, σ_p, σ_θ)) and its domain is [−1, 1]² × [−11, 11] × [−30, 30], so an
+NNet written from it loads correctly with standard ``apply`` normalisation — and, since its means
+are 0, equally with ``ignore`` plus ``--input-scale 1 1 σ_p σ_θ``. Output: g ∈ [−1, 1]-convention
+pixels (8×16 row-major); the controller's image is (g + 1)/2.
 """
 
 from __future__ import annotations

@@ -1,12 +1,19 @@
 """Training profiles: the sizes, epochs and learning rates of each training stage, as frozen data.
 
-``paper`` follows Table I of Katz et al. (DASC 2021): 10,000 examples, batch 256, learning rate
-7e-4, 750 epochs of
-the full-width conditional DCGAN — meant for a GPU. ``cpu`` scales widths and epochs so that the
-controller, the
-GAN and both MLP distillations finish in well under 45 minutes on a 2-core CPU (see `PROFILES` for
-the measured
-trade-off). ``smoke`` is a seconds-long run of the whole chain with tiny widths, for tests and quick checks.
+``paper`` follows Table I of Katz et al. (DASC 2021): 10,000 examples, batch 256, learning rate 7e-4,
+750 epochs of the full-width conditional DCGAN; meant for a GPU. ``cpu`` is what made the shipped
+weights on a shared 2-core CPU (about 13 minutes for all four stages, see below). ``smoke`` runs the
+whole chain in seconds with tiny widths, for tests and quick checks.
+
+The ``cpu`` trade-off, measured (sampled recall at r_max = 1 of the DCGAN teacher on held-out renders):
+
+* the paper's recipe alone, scaled to 128 generator channels: recall 0.2 to 0.36 after 4 to 10 epochs
+  (one to three minutes), and falling as the discriminator wins by texture before G follows the state;
+* a warm start of G by L1 (``pretrain_epochs``; 2 to 5 s an epoch): 0.63, 0.86, 0.88 after 5, 10 and 15
+  epochs on the uncalibrated renderer, 1.0 (median distance 0.35) after 8 epochs on the calibrated one;
+* the adversarial epochs after it, at G's learning rate 1e-4, undo that (0.88 to 0.30 in 5 epochs); at
+  2e-5 with D at 7e-4 they keep it (0.995 after 10 epochs) while D becomes the trained discriminator that
+  distillation needs. The price: G uses z little (near-identical rows in the sample grids).
 """
 
 from __future__ import annotations
@@ -41,12 +48,13 @@ class ControllerConfig:
 class GanConfig:
     """Conditional DCGAN training (binary cross-entropy, Adam(β = 0.5, 0.99), orthogonal regulariser on G).
 
-    ``g_channels`` is the channel count of the 2×1 map the generator starts from (paper: 512 = 16 latent + 496
-    state); ``d_width`` the first discriminator width (paper: 64, doubling to 512). ``d_lr`` is the
-    discriminator's learning rate (``None``: the same as ``lr``). ``pretrain_epochs`` (not in the paper; 0 there)
-    first fit G alone by mean |G(z, s) − image| with random z, so that the adversarial epochs start from a
-    generator that already follows the state: on a CPU budget the adversarial game alone does not get there
-    (the discriminator separates by texture long before G learns the conditioning).
+    ``g_channels`` is the channel count of the 2×1 map the generator starts from (paper: 512 = 16
+    latent + 496 state); ``d_width`` the first discriminator width (paper: 64, doubling to 512).
+    ``d_lr`` is the discriminator's learning rate (``None``: the same as ``lr``).
+    ``pretrain_epochs`` (not in the paper; 0 there) first fit G alone by mean |G(z, s) − image| with
+    random z, so that the adversarial epochs start from a generator that already follows the state:
+    on a CPU budget the adversarial game alone does not get there (the discriminator separates by
+    texture long before G learns the conditioning).
     """
 
     epochs: int = 750
@@ -100,9 +108,7 @@ PROFILES: dict[str, Profile] = {
         gan=GanConfig(epochs=750, batch_size=256, lr=7e-4, g_channels=512, d_width=64),
         distill=DistillConfig(steps=60000, cache_size=1_000_000, adversarial_epochs=750),
     ),
-    # Measured on the 2-core CPU (see learning/README text in the report): the GAN is the cost; 128
-    # channels and
-    # d_width 16 keep a 10,000-image epoch near 4 s.
+    # Shared 2-core CPU: the discriminator is most of a GAN step's cost (d_width 8: ~10 s an epoch of 10,000).
     "cpu": Profile(
         "cpu",
         controller=ControllerConfig(epochs=300, batch_size=128, lr=1e-3),

@@ -2,12 +2,11 @@
 
 * `embedded_controller` — TinyTaxiNet architecture (128 → 16 → 8 → 8 → 2): an 8×16 image in [0, 1], flattened
   row-major, to (p̂ m, θ̂ deg). Identity header, domain [0, 1]^128.
-* `embedded_generator` — the MLP generator (4 → 256×4 → 128), ``"supervised"`` (distilled from the conditional
-  DCGAN) or ``"adversarial"``: physical inputs (z1, z2, p m, θ deg); the state scaling (1, 1, σ_p,
-  σ_θ) is in the
-  header's ranges (means 0) and read with standard ``apply`` normalisation, with domain
-  [−1, 1]² × [−11, 11] × [−30, 30]. Output: 128 pixels in the generator's [−1, 1]; the controller's image is
-  (g + 1)/2.
+* `embedded_generator` — the MLP generator (4 → 256×4 → 128), ``"supervised"`` (distilled from the
+  conditional DCGAN) or ``"adversarial"``: physical inputs (z1, z2, p m, θ deg); the state scaling
+  (1, 1, σ_p, σ_θ) is in the header's ranges (means 0) and read with standard ``apply``
+  normalisation, with domain [−1, 1]² × [−11, 11] × [−30, 30]. Output: 128 pixels in the generator's
+  [−1, 1]; the controller's image is (g + 1)/2.
 
 Each file has a JSON record (`embedded_record`): the command, seed, data and code version that made it and
 the conventions above. No torch needed: the files are NNet text.
