@@ -23,15 +23,16 @@ def test_read_training_data_accepts_julia_orientation(tmp_path):
     data = synthetic(5, 0)
     with h5py.File(tmp_path / "d.h5", "w") as f:
         f["X_train"] = data.states.T
-        f["y_train"] = data.images
-    assert np.array_equal(read_training_data(tmp_path / "d.h5").states, data.states)
+        f["y_train"] = data.images.transpose(2, 1, 0)
+    back = read_training_data(tmp_path / "d.h5")
+    assert np.array_equal(back.states, data.states) and np.array_equal(back.images, data.images)
 
 
 @pytest.mark.parametrize(
     "content, message",
     [
-        ({"X_train": np.zeros((4, 3))}, "no dataset y_train"),
-        ({"X_train": np.zeros((4, 3)), "y_train": np.zeros((4, 8, 8))}, r"expected \(4, 8, 16\)"),
+        ({"X_train": np.zeros((4, 3))}, "no dataset 'y_train'"),
+        ({"X_train": np.zeros((4, 3)), "y_train": np.zeros((4, 8, 8))}, r"expected \(N, 8, 16\)"),
         (
             {"X_train": np.zeros((4, 3)), "y_train": np.full((4, 8, 16), 255.0)},
             r"expected images in \[0, 1\]",
@@ -54,7 +55,7 @@ def test_read_training_data_missing_and_not_hdf5(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         read_training_data(tmp_path / "none.h5")
     (tmp_path / "text.h5").write_text("hello")
-    with pytest.raises(InputError, match="not a readable HDF5"):
+    with pytest.raises(InputError, match="not an HDF5 file"):
         read_training_data(tmp_path / "text.h5")
 
 

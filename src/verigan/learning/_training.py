@@ -48,37 +48,15 @@ class TrainingData:
 
 
 def read_training_data(path) -> TrainingData:
-    """Read the VerifyGAN HDF5 layout: ``X_train`` (N, 3) states, ``y_train`` (N, 8, 16) images in [0, 1]."""
-    import h5py
+    """Read renders in the VerifyGAN HDF5 layout (`verigan.observations.datasets.read_h5`) for training.
 
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    try:
-        with h5py.File(path, "r") as f:
-            missing = [k for k in ("X_train", "y_train") if k not in f]
-            if missing:
-                raise InputError(
-                    f"{path}: no dataset {', '.join(missing)} (expected X_train (N, 3) states, "
-                    "y_train (N, 8, 16) images)"
-                )
-            states = np.asarray(f["X_train"][()], dtype=np.float64)
-            images = np.asarray(f["y_train"][()], dtype=np.float32)
-    except OSError as e:
-        raise InputError(f"{path}: not a readable HDF5 file ({e})") from None
-    if states.ndim == 2 and states.shape[0] == 3 and states.shape[1] != 3:
-        states = states.T  # written column-major (Julia)
-    if images.ndim == 2 and images.shape[1] == 128:
-        images = images.reshape(-1, 8, 16)
-    if states.ndim != 2 or states.shape[1] != 3:
-        raise InputError(
-            f"{path}: X_train has shape {states.shape}, expected (N, 3) rows (p, theta, downtrack)"
-        )
-    if images.shape != (states.shape[0], 8, 16):
-        raise InputError(f"{path}: y_train has shape {images.shape}, expected ({states.shape[0]}, 8, 16)")
-    if not (np.isfinite(states).all() and np.isfinite(images).all()):
-        raise InputError(f"{path}: X_train or y_train contains NaN or infinite values")
-    if images.min() < -1e-6 or images.max() > 1 + 1e-6:
+    Beyond the reader's checks, refuses images outside [0, 1] (the controller's convention; the GAN maps
+    them to [−1, 1] itself).
+    """
+    from verigan.observations.datasets import read_h5
+
+    states, images = read_h5(path)
+    if images.size and (images.min() < -1e-6 or images.max() > 1 + 1e-6):
         raise InputError(
             f"{path}: y_train values span [{images.min():g}, {images.max():g}], expected images in [0, 1]"
         )
