@@ -96,6 +96,9 @@ class RendererParams:
     tyre_offset: float = 0.0
     """Lateral offset of the streak pattern's centre, metres (right positive)."""
     tyre_streaks: int = 40
+    tyre_width_min: float = 0.15
+    tyre_width_max: float = 1.2
+    """Range of the streaks' widths (Gaussian standard deviations), metres."""
     tyre_along: float = 40.0
     """Wavelength of the streaks' variation along the runway, metres."""
     # nuisance variation (per image, from the seed)
@@ -294,7 +297,7 @@ def _lateral(params: RendererParams) -> _Lateral:
     for _ in range(2):
         k = max(int(params.tyre_streaks), 1)
         centres = params.tyre_offset + rng.normal(0.0, params.tyre_spread, k)
-        widths = rng.uniform(0.15, 1.2, k)
+        widths = rng.uniform(params.tyre_width_min, params.tyre_width_max, k)
         amps = rng.uniform(0.2, 1.0, k)
         prof = (amps[:, None] * np.exp(-0.5 * ((u[None, :] - centres[:, None]) / widths[:, None]) ** 2)).sum(
             0
