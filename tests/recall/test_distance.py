@@ -161,13 +161,15 @@ def test_input_errors(rng):
         certified_distance(g, np.zeros((2, 6)), states, latent_lower=LOW, latent_upper=HIGH, tol=0)
     with pytest.raises(InputError, match="NaN"):
         sampled_distance(g, np.full((2, 6), np.nan), states, latent_lower=LOW, latent_upper=HIGH)
+    with pytest.raises(InputError, match="no images"):
+        certified_distance(g, np.zeros((0, 6)), np.zeros((0, 2)), latent_lower=LOW, latent_upper=HIGH)
     with pytest.raises(InputError, match="latent_bound"):
         latent_box(-1)
 
 
-def test_projection_bound_is_sound_and_converges(rng):
+def test_with_and_without_the_projection_bound(rng):
     g, images, states = _problem(rng, n_images=5)
-    plain = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH)
+    plain = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, projection=False)
     d = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, projection=True)
     dense = _dense(g, images, states)
     assert np.all(d.lower <= dense) and np.all(d.lower <= d.upper)

@@ -16,8 +16,8 @@ For an image ``o`` (``m`` pixels, [0, 1] convention) taken at state ``s``, the r
   h² ≥ 2 t h − t² and h ≥ ℓ), minimised exactly over the box, with t_i and ℓ_i taken at x̄. Any x̄ gives a sound
   bound; a good x̄ makes it tight. The distance to the interval box ``max(0, l − o, o − u)`` is computed beside
   it and the larger of the two kept. Both carry an explicit float64 rounding margin.
-* optionally (``projection=True``) the projection bound ``‖G(x) − o‖ ≥ u·(G(x) − o)`` for the unit u along
-  G(x̄) − o, with max over the box of −u·G(x) from CROWN: tighter per box, dearer per box.
+* with ``projection=True`` (the default) also the projection bound ``‖G(x) − o‖ ≥ u·(G(x) − o)`` for the
+  unit u along G(x̄) − o, with max over the box of −u·G(x) from CROWN: tighter per box, dearer per box.
 
 Sub-boxes whose lower bound reaches the image's upper bound are dropped; an image stops when
 ``upper − lower ≤ tol`` (then ``converged``) or when its ``max_splits`` are spent. ``converged`` is computed
@@ -87,6 +87,8 @@ def latent_box(bound: float, n_latent: int = 2) -> tuple[Array, Array]:
 
 def _check(generator: Network, images, states, latent_lower, latent_upper):
     images = np.asarray(images, dtype=np.float64)
+    if images.size == 0:
+        raise InputError("no images given")
     images = images.reshape(images.shape[0], -1) if images.ndim > 1 else images.reshape(1, -1)
     states = np.atleast_2d(np.asarray(states, dtype=np.float64))
     lo = np.asarray(latent_lower, dtype=np.float64).reshape(-1)
@@ -198,7 +200,7 @@ def certified_distance(
     newton_steps: int = 4,
     linear_bounds: Callable | None = None,
     objective_upper: Callable | None = None,
-    projection: bool = False,
+    projection: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> Distances:
     """Certified ``[lower, upper]`` of ``min_{z ∈ latent box} ‖G(z, s_i) − o_i‖₂`` per image, batched B&B.
@@ -217,8 +219,8 @@ def certified_distance(
             boxes ``(B, n)``; default `verigan.bounds.linear_bounds` of the generator.
         objective_upper: ``(lower, upper, c (B, m)) -> (B,)``, a sound upper bound of max over each box of
             ``c·G(x)``, for the projection bound (used when given).
-        projection: add the projection bound with `verigan.bounds.objective_upper` (CROWN backward). It halves
-            the splits on the published generator but costs more than it saves there, hence off by default.
+        projection: add the projection bound with `verigan.bounds.objective_upper` (CROWN backward). It
+            doubles the cost per sub-box and more than halves the splits (published generator, renders).
         progress: called as ``progress(settled, N)`` after each round.
 
     Returns:
