@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 
@@ -43,12 +42,9 @@ def _sha256(path: Path) -> str:
 
 
 def _write_atomic(path: Path, arrays: dict) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    from verigan.pipeline.store import write_npz_atomic
+
+    write_npz_atomic(path, arrays)
 
 
 def _resume(out: Path, settings_hash: str, shape) -> dict | None:

@@ -1,0 +1,140 @@
+"""``verigan run``: the whole pipeline on a problem (a TOML file, or the embedded taxi default) with a report.
+
+Writes ``OUT/report.html`` (self-contained), ``OUT/summary.json`` and ``OUT/bounds.npz`` (readable by
+``verigan reach``); finished work is kept in ``OUT/store`` so a rerun reuses it and a killed run resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import click
+
+from verigan._errors import InputError
+
+
+@click.command()
+@click.argument("config", required=False, type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(path_type=Path),
+    default=Path("runs/default"),
+    show_default=True,
+    help="Output folder (report.html, summary.json, bounds.npz, store/).",
+)
+@click.option("--grid", nargs=2, type=int, default=None, metavar="N_P N_THETA", help="Cells per state axis.")
+@click.option("--tol", type=float, default=None, help="Gap (degrees) at which a bound's search stops.")
+@click.option("--max-splits", type=int, default=None, help="Branch-and-bound bisections per bound.")
+@click.option("--latent-bound", type=float, default=None, help="Latent box [-B, B]².")
+@click.option("--chunk-size", type=int, default=None, help="Cells per stored, independent chunk.")
+@click.option(
+    "--recall-images", type=int, default=None, help="Held-out rendered images for recall (0: skip)."
+)
+@click.option("--recall-max-splits", type=int, default=None, help="Splits per recall image.")
+@click.option("--simulate/--no-simulate", default=None, help="Closed-loop simulations (taxi only).")
+@click.option("--seed", type=int, default=None, help="Seed of the held-out set and the simulations.")
+@click.option(
+    "--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for the bounds."
+)
+@click.option(
+    "--ray",
+    "ray_address",
+    default=None,
+    metavar="ADDRESS",
+    help='Run the bounds on Ray ("local" or an address).',
+)
+def cli(
+    config,
+    out,
+    grid,
+    tol,
+    max_splits,
+    latent_bound,
+    chunk_size,
+    recall_images,
+    recall_max_splits,
+    simulate,
+    seed,
+    workers,
+    ray_address,
+):
+    """The whole pipeline with an HTML report: control bounds, P1, P2, recall, simulations.
+
+    Without CONFIG: the embedded taxi problem with verigan's shipped controller and generator on a 16 × 16
+    grid (about 10 minutes on two cores). With CONFIG: a TOML problem of your own (see examples/taxi.toml).
+    """
+    from verigan.pipeline import problem as pb
+    from verigan.pipeline.run import run
+
+    problem = pb.load_problem(config) if config is not None else pb.embedded_problem()
+    changes = {
+        k: v
+        for k, v in dict(
+            tol=tol,
+            max_splits=max_splits,
+            chunk_size=chunk_size,
+            recall_images=recall_images,
+            recall_max_splits=recall_max_splits,
+            simulate=simulate,
+            seed=seed,
+        ).items()
+        if v is not None
+    }
+    settings = pb.check_settings(dataclasses.replace(problem.settings, **changes), source="command line")
+    fields = {"settings": settings}
+    if grid is not None:
+        if min(grid) < 1:
+            raise InputError(f"--grid {grid[0]} {grid[1]}: must be positive")
+        fields["grid"] = tuple(grid)
+    if latent_bound is not None:
+        if not latent_bound > 0:
+            raise InputError(f"--latent-bound {latent_bound}: must be positive")
+        fields["latent_bound"] = latent_bound
+    problem = dataclasses.replace(problem, **fields)
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+
+    click.echo(
+        f"verigan run: {problem.name}, grid {problem.grid[0]} x {problem.grid[1]}, tol {settings.tol:g}, "
+        f"max {settings.max_splits} splits, {settings.recall_images} recall images -> {out}",
+        err=True,
+    )
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        transient=False,
+    ) as bar:
+        tasks = {}
+
+        def progress(stage, done, total):
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total)
+            bar.update(tasks[stage], completed=done, total=total)
+
+        summary = run(problem, out, workers=workers, ray_address=ray_address, progress=progress)
+    h = summary["headline"]
+    share = h["p1_safe_share"]
+    click.echo(
+        f"P1      {h['p1_safe_cells']} of {h['p1_cells_inside_safe_set']} cells certified safe"
+        + (f" ({100 * share:.1f}%)" if share is not None else "")
+    )
+    t = h["p2_convergence_time_s"]
+    click.echo(f"P2      {'not converged' if t is None else f'converged after {t:g} s'}")
+    if h["recall_certified_lower"] is not None:
+        click.echo(
+            f"recall  at r_max = {h['r_max']:g}: {100 * h['recall_certified_lower']:.1f}% certified "
+            f"(at most {100 * h['recall_certified_upper']:.1f}%)"
+        )
+    for stage, why in summary["skipped"].items():
+        click.echo(f"note: {stage} skipped: {why}")
+    click.echo(
+        f"total   {summary['timings_s']['total']:.1f} s (reused {summary['bounds']['reused_chunks']} of "
+        f"{summary['bounds']['chunks']} bound chunks)"
+    )
+    click.echo(f"wrote {summary['files']['report']}")
+    click.echo(f"wrote {summary['files']['summary']}")

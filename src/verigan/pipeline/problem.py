@@ -1,0 +1,463 @@
+"""A verification problem as a frozen `Problem`: networks, state grid, latent box, control law, P1/P2 sets,
+dynamics and run settings; built from a TOML file (`load_problem`) or the embedded taxi default
+(`embedded_problem`). This is the one reader of the configuration format.
+
+The TOML file (paths relative to the file; every key optional unless said)::
+
+    name = "my taxi"
+    generator = "gen.nnet"              # or a table {file, nnet_normalization, input_scale}
+    controller = "ctrl.onnx"            #   "embedded:supervised" / "embedded:controller" name shipped ones
+    # network = "full.nnet"             # instead of generator + controller: (z1, z2, s1, s2) -> outputs
+    image_scale = 0.5                   # the controller sees image_scale · G + image_shift
+    image_shift = 0.5
+    coeffs = [-0.74, -0.44]             # φ = c · outputs (degrees); [] or [1.0] for a one-output network
+    latent_bound = 0.8                  # latent box [-b, b]²
+    dynamics = "taxi"                   # or "module:function" or "path/to/file.py:function"
+
+    [state]
+    names = ["p", "theta"]
+    lower = [-11.0, -30.0]
+    upper = [11.0, 30.0]
+    grid = [16, 16]
+
+    [failure]                           # P1: a cell not inside this box fails
+    safe_lower = [-10.0, -inf]
+    safe_upper = [10.0, inf]
+
+    [initial]                           # P2: the initial region and the step budget
+    lower = [-10.0, -10.0]
+    upper = [10.0, 10.0]
+    max_steps = 50
+
+    [settings]                          # how hard to try; all overridable from the command line
+    tol = 0.01  max_splits = 250  chunk_size = 64  grid_exit = "clamp"
+    recall_images = 200  recall_tol = 0.01  recall_max_splits = 60  simulate = true  seed = 8
+
+A user dynamics function has the signature ``successor_boxes(state_lower (C, 2), state_upper (C, 2),
+phi_min (C,), phi_max (C,)) -> (lower (C, 2), upper (C, 2))``: a box containing every state one control
+step after any state of the cell under any steering in [φ_min, φ_max] (degrees). Its soundness is the
+user's claim; verigan checks only shapes and order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import math
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from verigan._errors import ProblemError
+
+EMBEDDED = "embedded:"
+TAXI = "taxi"
+PAPER_COEFFS = (-0.74, -0.44)
+
+
+@dataclass(frozen=True)
+class NetworkSource:
+    """Where a network comes from: a file (.nnet/.onnx/.pt) or ``embedded:<name>``, and how to read it."""
+
+    file: str
+    nnet_normalization: str = "apply"
+    input_scale: tuple[float, ...] | None = None
+
+    @property
+    def embedded(self) -> bool:
+        return self.file.startswith(EMBEDDED)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """How hard the run tries (not what it verifies): B&B budget per bound, chunking, recall, simulation.
+
+    ``chunk_size`` cells form one independent `control_bounds` call, stored as one unit: results never depend
+    on what else ran, so resumed, parallel and serial runs agree exactly.
+    """
+
+    tol: float = 0.01
+    max_splits: int = 250
+    branching: str = "sensitivity"
+    batch_size: int = 2048
+    chunk_size: int = 64
+    grid_exit: str = "clamp"
+    recall_images: int = 200
+    recall_tol: float = 0.01
+    recall_max_splits: int = 60
+    recall_chunk: int = 50
+    r_max: float = 1.0
+    simulate: bool = True
+    seed: int = 8
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A closed-loop verification problem over a 2-D state (s1, s2) = e.g. (p m, θ deg).
+
+    Attributes:
+        source: the TOML file it came from, or "embedded".
+        generator, controller: the image pair, or None when ``network`` is given.
+        network: a full network (z1, z2, s1, s2) -> outputs, or None.
+        image_scale, image_shift: the controller sees ``image_scale · G + image_shift``.
+        coeffs: control law φ = coeffs · outputs (degrees); () for a one-output network (φ itself).
+        latent_bound: latent box [-b, b]².
+        state_names, state_lower, state_upper, grid: the state box and its grid (n1, n2) of cells.
+        safe_lower, safe_upper: (2,) P1: a cell not inside this box is a failure cell.
+        initial_lower, initial_upper: (2,) P2 initial region; max_steps: P2 steps.
+        dynamics: "taxi" (built in) or "module:function" / "file.py:function".
+        settings: `Settings`.
+    """
+
+    source: str
+    name: str
+    generator: NetworkSource | None
+    controller: NetworkSource | None
+    network: NetworkSource | None
+    image_scale: float
+    image_shift: float
+    coeffs: tuple[float, ...]
+    latent_bound: float
+    state_names: tuple[str, str]
+    state_lower: tuple[float, float]
+    state_upper: tuple[float, float]
+    grid: tuple[int, int]
+    safe_lower: tuple[float, float]
+    safe_upper: tuple[float, float]
+    initial_lower: tuple[float, float]
+    initial_upper: tuple[float, float]
+    max_steps: int
+    dynamics: str
+    settings: Settings
+
+    @property
+    def taxi(self) -> bool:
+        return self.dynamics == TAXI
+
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell edges (n1 + 1,), (n2 + 1,) of the state grid."""
+        return (
+            np.linspace(self.state_lower[0], self.state_upper[0], self.grid[0] + 1),
+            np.linspace(self.state_lower[1], self.state_upper[1], self.grid[1] + 1),
+        )
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able values (for summary.json and the report)."""
+        return _plain(dataclasses.asdict(self))
+
+
+def embedded_problem(settings: Settings | None = None) -> Problem:
+    """The taxi problem with verigan's shipped controller and supervised generator (the paper's setup)."""
+    return Problem(
+        source="embedded",
+        name="taxi (embedded networks)",
+        generator=NetworkSource("embedded:supervised"),
+        controller=NetworkSource("embedded:controller"),
+        network=None,
+        image_scale=0.5,
+        image_shift=0.5,
+        coeffs=PAPER_COEFFS,
+        latent_bound=0.8,
+        state_names=("p", "theta"),
+        state_lower=(-11.0, -30.0),
+        state_upper=(11.0, 30.0),
+        grid=(16, 16),
+        safe_lower=(-10.0, -math.inf),
+        safe_upper=(10.0, math.inf),
+        initial_lower=(-10.0, -10.0),
+        initial_upper=(10.0, 10.0),
+        max_steps=50,
+        dynamics=TAXI,
+        settings=settings or Settings(),
+    )
+
+
+_TOP = {
+    "name",
+    "generator",
+    "controller",
+    "network",
+    "image_scale",
+    "image_shift",
+    "coeffs",
+    "latent_bound",
+    "dynamics",
+    "state",
+    "failure",
+    "initial",
+    "settings",
+}
+_TABLES = {
+    "state": {"names", "lower", "upper", "grid"},
+    "failure": {"safe_lower", "safe_upper"},
+    "initial": {"lower", "upper", "max_steps"},
+}
+_NETWORK_KEYS = {"file", "nnet_normalization", "input_scale"}
+
+
+def load_problem(path) -> Problem:
+    """Read and validate a TOML problem; every error names the file and the key.
+
+    Raises:
+        ProblemError: not readable TOML, an unknown key, a wrong type, a network file missing, a
+            generator/controller/control law whose dimensions don't chain, ranges out of order, or a dynamics
+            function that cannot be imported.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ProblemError(f"{path}: no such configuration file")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ProblemError(f"{path}: not valid TOML ({e})") from None
+    c = _Checker(path)
+    c.keys("", data, _TOP)
+    for table, allowed in _TABLES.items():
+        c.keys(table, c.table(data, table), allowed)
+    base = embedded_problem()
+    state, failure, initial = (c.table(data, t) for t in ("state", "failure", "initial"))
+    has_pair = "generator" in data or "controller" in data
+    if "network" in data and has_pair:
+        raise ProblemError(f"{path}: give either `network` or `generator` and `controller`, not both")
+    if "network" in data:
+        generator = controller = None
+        network = c.network(data, "network")
+    else:
+        if not has_pair:
+            raise ProblemError(f"{path}: needs `network`, or `generator` and `controller`")
+        if "generator" not in data or "controller" not in data:
+            raise ProblemError(f"{path}: `generator` and `controller` go together")
+        generator, controller, network = c.network(data, "generator"), c.network(data, "controller"), None
+    coeffs = tuple(c.numbers(data, "coeffs", None, PAPER_COEFFS))
+    names = c.strings(state, "state.names", 2, base.state_names)
+    lower = c.numbers(state, "state.lower", 2, base.state_lower)
+    upper = c.numbers(state, "state.upper", 2, base.state_upper)
+    if not all(math.isfinite(v) for v in lower + upper) or not (lower[0] < upper[0] and lower[1] < upper[1]):
+        raise ProblemError(f"{path}: state.lower {lower} must be finite and below state.upper {upper}")
+    grid = tuple(c.integers(state, "state.grid", 2, base.grid))
+    if min(grid) < 1:
+        raise ProblemError(f"{path}: state.grid {list(grid)} must be positive")
+    safe_lo = c.numbers(failure, "failure.safe_lower", 2, base.safe_lower)
+    safe_hi = c.numbers(failure, "failure.safe_upper", 2, base.safe_upper)
+    if not all(a < b for a, b in zip(safe_lo, safe_hi, strict=True)):
+        raise ProblemError(f"{path}: failure.safe_lower {safe_lo} must be below failure.safe_upper {safe_hi}")
+    init_lo = c.numbers(initial, "initial.lower", 2, base.initial_lower)
+    init_hi = c.numbers(initial, "initial.upper", 2, base.initial_upper)
+    if not all(a <= b for a, b in zip(init_lo, init_hi, strict=True)):
+        raise ProblemError(f"{path}: initial.lower {init_lo} exceeds initial.upper {init_hi}")
+    max_steps = c.integer(initial, "initial.max_steps", base.max_steps)
+    if max_steps < 0:
+        raise ProblemError(f"{path}: initial.max_steps {max_steps} must be ≥ 0")
+    latent_bound = c.number(data, "latent_bound", base.latent_bound)
+    if not latent_bound > 0:
+        raise ProblemError(f"{path}: latent_bound {latent_bound} must be positive")
+    dynamics = data.get("dynamics", TAXI)
+    if not isinstance(dynamics, str):
+        raise ProblemError(f'{path}: dynamics must be a string ("taxi" or "module:function")')
+    if dynamics != TAXI:
+        dynamics = _resolve_dynamics_spec(path, dynamics)
+        load_dynamics(dynamics, source=path)
+    name = data.get("name", path.stem)
+    if not isinstance(name, str):
+        raise ProblemError(f"{path}: name must be a string")
+    problem = Problem(
+        source=str(path),
+        name=name,
+        generator=generator,
+        controller=controller,
+        network=network,
+        image_scale=c.number(data, "image_scale", base.image_scale),
+        image_shift=c.number(data, "image_shift", base.image_shift),
+        coeffs=coeffs,
+        latent_bound=latent_bound,
+        state_names=tuple(names),
+        state_lower=tuple(lower),
+        state_upper=tuple(upper),
+        grid=grid,
+        safe_lower=tuple(safe_lo),
+        safe_upper=tuple(safe_hi),
+        initial_lower=tuple(init_lo),
+        initial_upper=tuple(init_hi),
+        max_steps=max_steps,
+        dynamics=dynamics,
+        settings=settings_from(path, c.table(data, "settings")),
+    )
+    return problem
+
+
+def settings_from(path, table: dict, base: Settings | None = None) -> Settings:
+    """`Settings` from a ``[settings]`` table (types checked against the defaults), over ``base``."""
+    base = base or Settings()
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Settings)}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ProblemError(f"{path}: unknown key settings.{unknown[0]} (known: {', '.join(sorted(fields))})")
+    values = dict(fields)
+    for key, value in table.items():
+        want = type(fields[key])
+        ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
+        if want is float and isinstance(value, int) and not isinstance(value, bool):
+            value, ok = float(value), True
+        if not ok:
+            raise ProblemError(f"{path}: settings.{key} must be {want.__name__}, got {value!r}")
+        values[key] = value
+    return check_settings(Settings(**values), source=str(path))
+
+
+def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
+    """Refuse settings no run can use (non-positive tolerances or sizes); returns them unchanged."""
+    s = settings
+    problems = [
+        ("tol", s.tol > 0),
+        ("max_splits", s.max_splits >= 0),
+        ("batch_size", s.batch_size >= 2),
+        ("chunk_size", s.chunk_size >= 1),
+        ("grid_exit", s.grid_exit in ("clamp", "fail")),
+        ("branching", s.branching in ("sensitivity", "widest")),
+        ("recall_images", s.recall_images >= 0),
+        ("recall_tol", s.recall_tol > 0),
+        ("recall_max_splits", s.recall_max_splits >= 0),
+        ("recall_chunk", s.recall_chunk >= 1),
+        ("r_max", s.r_max > 0),
+    ]
+    for key, ok in problems:
+        if not ok:
+            raise ProblemError(f"{source}: settings.{key} = {getattr(s, key)!r} is out of range")
+    return settings
+
+
+def _resolve_dynamics_spec(path: Path, spec: str) -> str:
+    module, sep, func = spec.rpartition(":")
+    if not sep or not module or not func:
+        raise ProblemError(
+            f'{path}: dynamics {spec!r}: expected "taxi", "module:function" or "file.py:function"'
+        )
+    if module.endswith(".py"):
+        file = Path(module)
+        if not file.is_absolute():
+            file = path.parent / file
+        if not file.is_file():
+            raise ProblemError(f"{path}: dynamics: file {file} not found")
+        return f"{file.resolve()}:{func}"
+    return spec
+
+
+def load_dynamics(spec: str, *, source="dynamics") -> Callable:
+    """Import a user dynamics function ``"module:function"`` or ``"/path/file.py:function"``."""
+    module_name, _, func = spec.rpartition(":")
+    try:
+        if module_name.endswith(".py"):
+            loader = importlib.util.spec_from_file_location(
+                f"verigan_dynamics_{Path(module_name).stem}", module_name
+            )
+            if loader is None or loader.loader is None:
+                raise ImportError(f"cannot load {module_name}")
+            module = importlib.util.module_from_spec(loader)
+            loader.loader.exec_module(module)
+        else:
+            module = importlib.import_module(module_name)
+    except Exception as e:  # noqa: BLE001 - any failure of user code is reported the same way
+        raise ProblemError(f"{source}: dynamics {spec!r}: cannot import {module_name} ({e})") from None
+    fn = getattr(module, func, None)
+    if not callable(fn):
+        raise ProblemError(f"{source}: dynamics {spec!r}: {module_name} has no function {func!r}")
+    return fn
+
+
+class _Checker:
+    """Type checks for TOML values; each failure names the file and the key."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, key: str, problem: str) -> ProblemError:
+        return ProblemError(f"{self.path}: {key}: {problem}")
+
+    def keys(self, where: str, table: dict, allowed: set[str]) -> None:
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            key = f"{where}.{unknown[0]}" if where else unknown[0]
+            raise ProblemError(f"{self.path}: unknown key {key} (known: {', '.join(sorted(allowed))})")
+
+    def table(self, data: dict, key: str) -> dict:
+        value = data.get(key, {})
+        if not isinstance(value, dict):
+            raise self.fail(key, f"must be a table, got {value!r}")
+        return value
+
+    def number(self, data: dict, key: str, default: float) -> float:
+        value = data.get(key.rpartition(".")[2], default)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(key, f"must be a number, got {value!r}")
+        return float(value)
+
+    def integer(self, data: dict, key: str, default: int) -> int:
+        value = data.get(key.rpartition(".")[2], default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"must be an integer, got {value!r}")
+        return value
+
+    def _list(self, data, key, n, default, kinds, what):
+        value = data.get(key.rpartition(".")[2], default)
+        if not isinstance(value, list | tuple) or (n is not None and len(value) != n):
+            count = f"{n} " if n is not None else ""
+            raise self.fail(key, f"must be a list of {count}{what}, got {value!r}")
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, kinds):
+                raise self.fail(key, f"must be a list of {what}, got {value!r}")
+        return list(value)
+
+    def numbers(self, data, key, n, default) -> list[float]:
+        return [float(v) for v in self._list(data, key, n, default, int | float, "numbers")]
+
+    def integers(self, data, key, n, default) -> list[int]:
+        return self._list(data, key, n, default, int, "integers")
+
+    def strings(self, data, key, n, default) -> list[str]:
+        return self._list(data, key, n, default, str, "strings")
+
+    def network(self, data: dict, key: str) -> NetworkSource:
+        value = data[key]
+        if isinstance(value, str):
+            value = {"file": value}
+        if not isinstance(value, dict):
+            raise self.fail(key, "must be a file name or a table {file, nnet_normalization, input_scale}")
+        self.keys(key, value, _NETWORK_KEYS)
+        file = value.get("file")
+        if not isinstance(file, str):
+            raise self.fail(f"{key}.file", "must be a file name")
+        if file.startswith(EMBEDDED):
+            names = {"generator": ("supervised", "adversarial"), "controller": ("controller",)}.get(key, ())
+            if file[len(EMBEDDED) :] not in names:
+                shipped = ", ".join(EMBEDDED + n for n in names) or "none"
+                raise self.fail(key, f"unknown embedded network {file!r} (shipped for {key}: {shipped})")
+        else:
+            p = Path(file)
+            if not p.is_absolute():
+                p = self.path.parent / p
+            if not p.is_file():
+                raise self.fail(key, f"network file {p} not found")
+            if p.suffix.lower() not in (".nnet", ".onnx", ".pt", ".pth"):
+                raise self.fail(key, f"{p}: unknown network format {p.suffix!r} (.nnet, .onnx or .pt)")
+            file = str(p)
+        norm = value.get("nnet_normalization", "apply")
+        if norm not in ("apply", "ignore"):
+            raise self.fail(f"{key}.nnet_normalization", f'must be "apply" or "ignore", got {norm!r}')
+        scale = value.get("input_scale")
+        if scale is not None:
+            scale = tuple(self.numbers(value, f"{key}.input_scale", None, None))
+        return NetworkSource(file, norm, scale)
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value

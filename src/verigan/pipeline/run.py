@@ -1,0 +1,762 @@
+"""The whole pipeline on a `Problem`: per-cell control bounds (stored, resumable), P1 and P2, recall on a
+held-out rendered set, closed-loop simulations, then ``summary.json`` and the HTML report.
+
+Control bounds are computed in fixed chunks of ``settings.chunk_size`` cells (flat C order of the grid), each
+chunk one independent `control_bounds` call with the same settings. The branch and bound splits a number of
+boxes per round that depends on how many problems are active, so a cell's bounds depend on which cells share
+its call: fixing the chunks makes each chunk's result a function of the chunk alone, and a resumed,
+multi-process (``workers``) or Ray run gives exactly the results of one uninterrupted process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata, resources
+from pathlib import Path
+
+import numpy as np
+
+from verigan._errors import InputError, ProblemError, VeriganError
+from verigan.networks.network import Network
+from verigan.pipeline.problem import Problem, Settings, load_dynamics
+from verigan.pipeline.store import Store, key_of, write_bytes_atomic, write_npz_atomic
+
+Progress = Callable[[str, int, int], None]
+"""``progress(stage, done, total)``: stage is "bounds", "recall" or "simulate"."""
+
+STORE_VERSION = 1
+SIM_STARTS_P = (-8.0, -4.0, 0.0, 4.0, 8.0)
+"""Closed-loop simulation starts, crosstrack error (m), heading 0°."""
+SIM_DURATION = 20.0
+"""Seconds simulated."""
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    del stage, done, total
+
+
+@dataclass(frozen=True, eq=False)
+class Networks:
+    """The loaded networks of a problem.
+
+    Attributes:
+        control: (z1, z2, s1, s2) -> φ (degrees), one output: what the control bounds bound.
+        generator: (z1, z2, s1, s2) -> image as the controller sees it (image_scale · G + shift), or None.
+        controller: image -> outputs (p̂, θ̂), or None.
+        sources: name -> {"file", "sha256"} of every file read.
+    """
+
+    control: Network
+    generator: Network | None
+    controller: Network | None
+    sources: dict
+
+
+def _sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _load(source, problem: Problem, key: str) -> tuple[Network, dict]:
+    """One network of the problem, with its provenance; errors name the configuration and the key."""
+    from verigan.networks import embedded
+    from verigan.networks.nnet import load_nnet, scale_inputs
+
+    if source.embedded:
+        name = source.file.split(":", 1)[1]
+        filename = "controller.nnet" if name == "controller" else f"generator_{name}.nnet"
+        path = resources.files("verigan") / "data" / "models" / filename
+        if not path.is_file():
+            raise InputError(
+                f"verigan/data/models/{filename}: the shipped networks are missing from this installation",
+                hint="they are trained by `verigan train` and shipped with verigan; until then run a "
+                "problem of your own: `verigan run examples/taxi.toml`",
+            )
+        net = embedded.embedded_controller() if name == "controller" else embedded.embedded_generator(name)
+        return net, {"file": source.file, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    path = Path(source.file)
+    try:
+        if path.suffix.lower() == ".nnet":
+            net = load_nnet(path, normalization=source.nnet_normalization, input_scale=source.input_scale)
+        elif path.suffix.lower() == ".onnx":
+            from verigan.networks.onnx import load_onnx
+
+            net = load_onnx(path)
+        else:
+            from verigan.networks.torch import load_pt
+
+            net = load_pt(path)
+        if source.input_scale is not None and path.suffix.lower() != ".nnet":
+            net = scale_inputs(net, source.input_scale, source=path)
+    except VeriganError as e:
+        raise ProblemError(f"{problem.source}: {key}: {e}", hint=e.hint) from None
+    return net, {"file": str(path), "sha256": _sha256(path)}
+
+
+def load_networks(problem: Problem) -> Networks:
+    """Load and chain the problem's networks, checking that their dimensions fit.
+
+    Raises:
+        ProblemError: a network that does not load, a generator that does not take (z1, z2, s1, s2), a
+            generator whose image size is not the controller's input, or coefficients that do not match the
+            outputs (the message names the configuration file and the key).
+    """
+    from verigan.networks.compose import compose
+
+    where = problem.source
+    coeffs = np.asarray(problem.coeffs, dtype=np.float64)
+    sources = {}
+    if problem.network is not None:
+        full, sources["network"] = _load(problem.network, problem, "network")
+        first, generator, controller = full, None, None
+        outputs, out_key = full, "network"
+    else:
+        g, sources["generator"] = _load(problem.generator, problem, "generator")
+        c, sources["controller"] = _load(problem.controller, problem, "controller")
+        first, outputs, out_key = g, c, "controller"
+        if g.n_outputs != c.n_inputs:
+            raise ProblemError(
+                f"{where}: generator gives {g.n_outputs} pixels but controller takes {c.n_inputs} inputs"
+            )
+        n = g.n_outputs
+        generator = g.then_affine(problem.image_scale * np.eye(n), np.full(n, problem.image_shift))
+        controller = c
+        full = compose(
+            g,
+            c,
+            image_scale=problem.image_scale,
+            image_shift=problem.image_shift,
+            names=("generator", "controller"),
+        )
+    key = "network" if problem.network is not None else "generator"
+    if first.n_inputs != 4:
+        raise ProblemError(
+            f"{where}: {key} takes {first.n_inputs} inputs; expected 4: latent (z1, z2) then the state "
+            f"({', '.join(problem.state_names)})"
+        )
+    if outputs.n_outputs == coeffs.size:
+        control = full.then_affine(coeffs[None, :])
+    elif outputs.n_outputs == 1 and problem.network is not None and problem.coeffs == ():
+        control = full
+    else:
+        raise ProblemError(
+            f"{where}: coeffs has {coeffs.size} coefficients but {out_key} has {outputs.n_outputs} outputs "
+            "(φ = coeffs · outputs; give coeffs = [] for a network whose one output is φ)"
+        )
+    if controller is not None and controller.n_outputs != 2:
+        controller_ok = False
+    else:
+        controller_ok = controller is not None
+    return Networks(control, generator, controller if controller_ok else None, sources)
+
+
+def cells(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper corners (C, 2) of the grid's cells, flat C order (i1 · n2 + i2)."""
+    from verigan.reach.cells import Grid
+
+    return Grid(*problem.edges()).cell_boxes()
+
+
+def bounds_key(problem: Problem, control: Network) -> str:
+    """The store key of the control bounds: network weights, grid, latent box and B&B settings."""
+    s = problem.settings
+    weights = [a for layer in zip(control.weights, control.biases, strict=True) for a in layer]
+    transforms = [
+        np.asarray(x, dtype=np.float64) for x in (control.input_offset, control.input_scale) if x is not None
+    ]
+    domain = [] if control.domain is None else [np.asarray(d, dtype=np.float64) for d in control.domain]
+    settings = {
+        "stage": "bounds",
+        "version": STORE_VERSION,
+        "edges": [e.tolist() for e in problem.edges()],
+        "latent_bound": problem.latent_bound,
+        "tol": s.tol,
+        "max_splits": s.max_splits,
+        "branching": s.branching,
+        "batch_size": s.batch_size,
+        "chunk_size": s.chunk_size,
+    }
+    return key_of(settings, *weights, *transforms, *domain)
+
+
+def chunk_bounds(
+    control: Network, lower, upper, settings: Settings, latent_bound: float, progress=None
+) -> dict:
+    """Control bounds of one chunk of cells: one independent `control_bounds` call -> arrays to store."""
+    from verigan.optimize import control_bounds
+
+    r = control_bounds(
+        control,
+        lower,
+        upper,
+        latent_bound=latent_bound,
+        tol=settings.tol,
+        max_splits=settings.max_splits,
+        branching=settings.branching,
+        batch_size=settings.batch_size,
+        progress=progress,
+    )
+    return {
+        "phi_min": r.phi_min,
+        "phi_max": r.phi_max,
+        "gap_min": r.gap_min,
+        "gap_max": r.gap_max,
+        "converged": r.converged,
+        "n_splits": r.n_splits,
+    }
+
+
+def _chunk_job(args):
+    control, lower, upper, settings, latent_bound = args
+    return chunk_bounds(control, lower, upper, settings, latent_bound)
+
+
+_CHUNK_KEYS = ("phi_min", "phi_max", "gap_min", "gap_max", "converged", "n_splits")
+
+
+def compute_bounds(
+    problem: Problem,
+    control: Network,
+    store: Store,
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    progress: Progress = _noop,
+) -> tuple[dict[str, np.ndarray], dict]:
+    """Per-cell control bounds of the whole grid, reusing stored chunks and storing each new one at once.
+
+    Returns:
+        (arrays of the flat grid: phi_min, phi_max, gap_min, gap_max (C,), converged (C,), n_splits (C, 2);
+        info: key, chunk counts).
+    """
+    s = problem.settings
+    lower, upper = cells(problem)
+    n = lower.shape[0]
+    key = bounds_key(problem, control)
+    store.open(key, {"stage": "bounds", "problem": problem.to_dict(), "cells": n})
+    spans = [(i, slice(a, min(a + s.chunk_size, n))) for i, a in enumerate(range(0, n, s.chunk_size))]
+    done = store.chunks(key)
+    for i, chunk in done.items():
+        size = spans[i][1].stop - spans[i][1].start if i < len(spans) else -1
+        if any(k not in chunk for k in _CHUNK_KEYS) or chunk["phi_min"].shape != (size,):
+            raise VeriganError(
+                f"{store.folder(key)}/chunk-{i:05d}.npz: not a chunk of this grid",
+            )
+    todo = [(i, sl) for i, sl in spans if i not in done]
+    counter = [sum(sl.stop - sl.start for i, sl in spans if i in done)]
+    progress("bounds", counter[0], n)
+
+    def finished(i, arrays):
+        store.put(key, i, arrays)
+        done[i] = arrays
+
+    if todo and ray_address is not None:
+        _ray_bounds(problem, control, lower, upper, todo, ray_address, finished, counter, n, progress)
+    elif todo and workers > 1:
+        import concurrent.futures as cf
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {
+                pool.submit(_chunk_job, (control, lower[sl], upper[sl], s, problem.latent_bound)): (i, sl)
+                for i, sl in todo
+            }
+            for fut in cf.as_completed(futures):
+                i, sl = futures[fut]
+                finished(i, fut.result())
+                counter[0] += sl.stop - sl.start
+                progress("bounds", counter[0], n)
+    else:
+        for i, sl in todo:
+            base = counter[0]
+            seen = [0]
+
+            def inner(which, part, base=base, seen=seen):
+                seen[0] += len(which)
+                progress("bounds", base + seen[0], n)
+
+            finished(i, chunk_bounds(control, lower[sl], upper[sl], s, problem.latent_bound, inner))
+            counter[0] = base + (sl.stop - sl.start)
+            progress("bounds", counter[0], n)
+    arrays = {k: np.concatenate([done[i][k] for i, _ in spans]) for k in _CHUNK_KEYS}
+    info = {
+        "key": key,
+        "chunks": len(spans),
+        "computed_chunks": len(todo),
+        "reused_chunks": len(spans) - len(todo),
+    }
+    return arrays, info
+
+
+def _ray_bounds(problem, control, lower, upper, todo, address, finished, counter, n, progress):
+    try:
+        import ray
+    except ImportError:
+        raise InputError(
+            "--ray needs Ray: pip install 'verigan[ray]'", hint="or use --workers N on one machine"
+        ) from None
+    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    remote = ray.remote(chunk_bounds)
+    s = problem.settings
+    control_ref = ray.put(control)
+    refs = {
+        remote.remote(control_ref, lower[sl], upper[sl], s, problem.latent_bound): (i, sl) for i, sl in todo
+    }
+    while refs:
+        ready, _ = ray.wait(list(refs), num_returns=1)
+        for ref in ready:
+            i, sl = refs.pop(ref)
+            finished(i, ray.get(ref))
+            counter[0] += sl.stop - sl.start
+            progress("bounds", counter[0], n)
+
+
+def reachability(problem: Problem, table) -> dict:
+    """P1 and P2 from a control table; the dynamics is the taxi model or the problem's own function."""
+    from verigan.reach import p1, p2, successors
+
+    part = table.partition
+    grid_exit = problem.settings.grid_exit
+    unusable = np.zeros(part.n_cells, dtype=bool)
+    if problem.taxi:
+        table, unusable = usable_table(table)
+        graph = successors.from_table(table, grid_exit=grid_exit)
+    else:
+        lo, hi = user_successor_boxes(problem, part.lower, part.upper, table.phi_min, table.phi_max)
+        graph = successors.successor_graph(part, lo, hi, grid_exit=grid_exit)
+    failure = (part.lower < np.asarray(problem.safe_lower)).any(axis=1) | (
+        part.upper > np.asarray(problem.safe_upper)
+    ).any(axis=1)
+    r1 = p1.solve(graph, failure)
+    init = p2.initial_set(part, problem.initial_lower, problem.initial_upper, grid_exit=grid_exit)
+    r2 = p2.solve(graph, init, max_steps=problem.max_steps)
+    return {"graph": graph, "p1": r1, "p2": r2, "failure": failure, "unusable": unusable}
+
+
+def usable_table(table):
+    """The table with cells the taxi's corner rule cannot use made unknown, and which those were.
+
+    A cell whose bounds reach |φ| ≥ 90°, or whose corner trajectories turn past |θ| = 90° within a step, has
+    no sound successor box by `verigan.reach.dynamics.successor_boxes`: it becomes unknown (failing in P1,
+    reaching everywhere in P2), which is sound, instead of stopping the run.
+    """
+    from verigan.reach.cells import ControlTable
+    from verigan.reach.dynamics import successor_boxes
+
+    part = table.partition
+    known = ~table.unknown()
+    bad = known & ((np.abs(table.phi_min) >= 90.0) | (np.abs(table.phi_max) >= 90.0))
+    rest = np.flatnonzero(known & ~bad)
+    try:
+        successor_boxes(part.lower[rest], part.upper[rest], table.phi_min[rest], table.phi_max[rest])
+        rest = rest[:0]  # all fine together: no need to look at each
+    except ProblemError:
+        pass
+    for c in rest:
+        try:
+            successor_boxes(
+                part.lower[c : c + 1],
+                part.upper[c : c + 1],
+                table.phi_min[c : c + 1],
+                table.phi_max[c : c + 1],
+            )
+        except ProblemError:
+            bad[c] = True
+    if not bad.any():
+        return table, bad
+    nan = np.where(bad, np.nan, 1.0)
+    return ControlTable(
+        part, table.phi_min * nan, table.phi_max * nan, table.gap_min, table.gap_max, table.converged
+    ), bad
+
+
+def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
+    """Call the problem's dynamics function on the cells with bounds (NaN rows for the rest); check it."""
+    fn = load_dynamics(problem.dynamics, source=problem.source)
+    known = np.isfinite(phi_min) & np.isfinite(phi_max)
+    idx = np.flatnonzero(known)
+    out_lo = np.full(lower.shape, np.nan)
+    out_hi = np.full(upper.shape, np.nan)
+    if idx.size == 0:
+        return out_lo, out_hi
+    where = f"{problem.source}: dynamics {problem.dynamics!r}"
+    try:
+        result = fn(lower[idx].copy(), upper[idx].copy(), phi_min[idx].copy(), phi_max[idx].copy())
+    except VeriganError:
+        raise
+    except Exception as e:  # noqa: BLE001 - user code
+        raise ProblemError(f"{where}: raised {type(e).__name__}: {e}") from None
+    if not (isinstance(result, tuple) and len(result) == 2):
+        raise ProblemError(f"{where}: must return (lower (C, 2), upper (C, 2)), got {type(result).__name__}")
+    lo, hi = (np.asarray(a, dtype=np.float64) for a in result)
+    if lo.shape != (idx.size, 2) or hi.shape != (idx.size, 2):
+        raise ProblemError(
+            f"{where}: returned shapes {lo.shape} and {hi.shape}, expected ({idx.size}, 2) each"
+        )
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (lo > hi).any():
+        raise ProblemError(f"{where}: returned boxes that are not finite or have lower > upper")
+    out_lo[idx], out_hi[idx] = lo, hi
+    return out_lo, out_hi
+
+
+def held_out_set(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Rendered held-out images (N, 8, 16) in [0, 1] and their states (N, 3), seeded by settings.seed."""
+    from verigan.observations.datasets import sample_states
+    from verigan.observations.render import render
+
+    s = problem.settings
+    states = sample_states(
+        s.recall_images,
+        seed=np.random.default_rng([s.seed, 1]),
+        p=(problem.state_lower[0], problem.state_upper[0]),
+        theta=(problem.state_lower[1], problem.state_upper[1]),
+    )
+    images = render(states, seed=np.random.default_rng([s.seed, 2]))
+    return np.asarray(images, dtype=np.float64), states
+
+
+def compute_recall(problem: Problem, generator: Network, store: Store, progress: Progress = _noop) -> dict:
+    """Certified and sampled distances of the held-out set to the generator, in stored chunks of images."""
+    from verigan.recall import certified_distance, latent_box, sampled_distance
+
+    s = problem.settings
+    images, states = held_out_set(problem)
+    if generator.n_outputs != images[0].size:
+        raise ProblemError(
+            f"{problem.source}: generator gives {generator.n_outputs} pixels; "
+            f"rendered images have {images[0].size}"
+        )
+    lo, hi = latent_box(problem.latent_bound)
+    weights = [a for layer in zip(generator.weights, generator.biases, strict=True) for a in layer]
+    key = key_of(
+        {
+            "stage": "recall",
+            "version": STORE_VERSION,
+            "tol": s.recall_tol,
+            "max_splits": s.recall_max_splits,
+            "chunk": s.recall_chunk,
+            "latent_bound": problem.latent_bound,
+        },
+        images,
+        states,
+        *weights,
+        *[
+            np.asarray(x, dtype=np.float64)
+            for x in (generator.input_offset, generator.input_scale)
+            if x is not None
+        ],
+    )
+    store.open(key, {"stage": "recall", "images": len(images)})
+    n = len(images)
+    spans = [(i, slice(a, min(a + s.recall_chunk, n))) for i, a in enumerate(range(0, n, s.recall_chunk))]
+    done = store.chunks(key)
+    progress("recall", sum(sl.stop - sl.start for i, sl in spans if i in done), n)
+    for i, sl in spans:
+        if i in done:
+            continue
+        r = certified_distance(
+            generator,
+            images[sl],
+            states[sl, :2],
+            latent_lower=lo,
+            latent_upper=hi,
+            tol=s.recall_tol,
+            max_splits=s.recall_max_splits,
+        )
+        sampled = sampled_distance(generator, images[sl], states[sl, :2], latent_lower=lo, latent_upper=hi)
+        done[i] = {
+            "lower": r.lower,
+            "upper": r.upper,
+            "z_best": r.z_best,
+            "converged": r.converged,
+            "splits": r.splits,
+            "sampled": sampled.distance,
+        }
+        store.put(key, i, done[i])
+        progress("recall", sl.stop, n)
+    arrays = {k: np.concatenate([done[i][k] for i, _ in spans]) for k in done[spans[0][0]]} if spans else {}
+    generated = generator.evaluate(np.c_[arrays["z_best"], states[:, :2]]).reshape(images.shape)
+    return {"images": images, "states": states, "key": key, "generated": generated, **arrays}
+
+
+def simulations(problem: Problem, nets: Networks) -> dict:
+    """Closed-loop runs from `SIM_STARTS_P` on rendered and on generated images (the paper's Fig. 7)."""
+    from verigan.simulate.trajectories import generated_observer, rendered_observer, simulate
+
+    s = problem.settings
+    coeffs = tuple(problem.coeffs)
+    runs = {}
+    for name, observe in (
+        ("rendered", rendered_observer(s.seed)),
+        ("generated", generated_observer(nets.generator, latent_bound=problem.latent_bound, seed=s.seed)),
+    ):
+        runs[name] = simulate(
+            nets.controller, observe, np.array(SIM_STARTS_P), 0.0, duration=SIM_DURATION, coeffs=coeffs
+        )
+    return runs
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("verigan", "numpy", "scipy", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _share(mask, within) -> float | None:
+    return float(mask[within].mean()) if within.any() else None
+
+
+def run(
+    problem: Problem,
+    out: Path,
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    progress: Progress = _noop,
+) -> dict:
+    """Run every stage and write ``out/summary.json``, ``out/report.html`` and ``out/bounds.npz``.
+
+    Arguments:
+        problem: what to verify and how hard (`Problem.settings`).
+        out: the output folder; ``out/store`` keeps finished chunks, so a rerun or a restart after a kill
+            reuses them.
+        workers: processes for the control bounds (results identical to 1); ray_address: use Ray instead.
+        progress: ``progress(stage, done, total)``.
+
+    Returns:
+        The summary (as written to summary.json).
+    """
+    from verigan.reach.cells import ControlTable, Grid, Partition
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = Store(out / "store")
+    timings = {}
+    start = time.perf_counter()
+    nets = load_networks(problem)
+    timings["load"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    b, info = compute_bounds(
+        problem, nets.control, store, workers=workers, ray_address=ray_address, progress=progress
+    )
+    timings["bounds"] = time.perf_counter() - start
+    p_edges, t_edges = problem.edges()
+    grid = Grid(p_edges, t_edges)
+    table = ControlTable(
+        Partition.from_grid(grid), b["phi_min"], b["phi_max"], b["gap_min"], b["gap_max"], b["converged"]
+    )
+    bounds_path = out / "bounds.npz"
+    write_npz_atomic(
+        bounds_path,
+        {
+            "p_edges": p_edges,
+            "theta_edges": t_edges,
+            **{
+                k: b[k].reshape(grid.shape) for k in ("phi_min", "phi_max", "gap_min", "gap_max", "converged")
+            },
+            "n_splits_min": b["n_splits"][:, 0].reshape(grid.shape),
+            "n_splits_max": b["n_splits"][:, 1].reshape(grid.shape),
+            "settings": np.array(json.dumps(problem.to_dict(), sort_keys=True)),
+            "settings_hash": np.array(info["key"]),
+        },
+    )
+
+    start = time.perf_counter()
+    reach = reachability(problem, table)
+    timings["reach"] = time.perf_counter() - start
+    r1, r2 = reach["p1"], reach["p2"]
+    on = ~reach["failure"]
+    s = problem.settings
+
+    recall = None
+    skipped = {}
+    if nets.generator is None:
+        skipped["recall"] = skipped["simulate"] = "a full network was given (no generator of its own)"
+    elif not problem.taxi:
+        skipped["recall"] = skipped["simulate"] = "the rendered observations exist for the taxi problem only"
+    elif nets.generator.n_outputs != 128:
+        skipped["recall"] = skipped["simulate"] = "the renderer makes 8×16 images; the generator's differ"
+    if "recall" not in skipped and s.recall_images > 0:
+        start = time.perf_counter()
+        recall = compute_recall(problem, nets.generator, store, progress)
+        timings["recall"] = time.perf_counter() - start
+    elif "recall" not in skipped:
+        skipped["recall"] = "recall_images = 0"
+    runs = None
+    if "simulate" not in skipped and s.simulate and nets.controller is not None:
+        start = time.perf_counter()
+        progress("simulate", 0, 1)
+        runs = simulations(problem, nets)
+        progress("simulate", 1, 1)
+        timings["simulate"] = time.perf_counter() - start
+    elif "simulate" not in skipped:
+        skipped["simulate"] = "simulate = false" if not s.simulate else "the controller does not give (p̂, θ̂)"
+
+    converged_step = int(r2.converged_step)
+    gaps = np.concatenate([b["gap_min"], b["gap_max"]])
+    known = np.isfinite(gaps)
+    summary = {
+        "problem": problem.name,
+        "source": problem.source,
+        "headline": {
+            "p1_safe_share": _share(r1.safe, on),
+            "p1_safe_cells": int(r1.safe.sum()),
+            "p1_cells_inside_safe_set": int(on.sum()),
+            "p2_converged_step": converged_step if converged_step >= 0 else None,
+            "p2_convergence_time_s": float(converged_step) if converged_step >= 0 else None,
+            "p2_final_cells": int(r2.reach[-1].sum()),
+            "r_max": s.r_max,
+            "recall_certified_lower": None if recall is None else float(np.mean(recall["upper"] <= s.r_max)),
+            "recall_certified_upper": None if recall is None else float(np.mean(recall["lower"] <= s.r_max)),
+            "recall_sampled": None if recall is None else float(np.mean(recall["sampled"] <= s.r_max)),
+        },
+        "bounds": {
+            "cells": int(table.phi_min.size),
+            "both_converged_share": float(b["converged"].mean()),
+            "median_gap_deg": float(np.median(gaps[known])) if known.any() else None,
+            "max_gap_deg": float(gaps[known].max()) if known.any() else None,
+            "unknown_cells": int(table.unknown().sum()),
+            "unusable_cells": int(reach["unusable"].sum()),
+            "store_key": info["key"],
+            "chunks": info["chunks"],
+            "computed_chunks": info["computed_chunks"],
+            "reused_chunks": info["reused_chunks"],
+        },
+        "reach": {
+            "edges": int(reach["graph"].n_edges),
+            "p2_steps": int(r2.reach.shape[0] - 1),
+            "p2_left_grid": bool(r2.left_grid.any()),
+            "p2_reached_unknown": bool(r2.reached_unknown.any()),
+        },
+        "recall": None
+        if recall is None
+        else {
+            "images": int(len(recall["upper"])),
+            "converged_share": float(recall["converged"].mean()),
+            "median_upper": float(np.median(recall["upper"])),
+            "store_key": recall["key"],
+        },
+        "simulate": None
+        if runs is None
+        else {
+            name: {
+                "starts_p_m": list(SIM_STARTS_P),
+                "duration_s": SIM_DURATION,
+                "stayed_on_runway": int((np.abs(t.p).max(axis=1) <= 10.0).sum()),
+                "final_abs_p_m": [float(v) for v in np.abs(t.p[:, -1])],
+            }
+            for name, t in runs.items()
+        },
+        "skipped": skipped,
+        "settings": problem.to_dict(),
+        "run": {"workers": workers, "ray": ray_address},
+        "networks": nets.sources,
+        "versions": versions(),
+        "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "files": {},
+    }
+    start = time.perf_counter()
+    figures = _figures(problem, grid, table, reach, recall, runs)
+    from verigan.report.html import report_page
+
+    summary["timings_s"]["report"] = round(time.perf_counter() - start, 3)
+    summary["timings_s"]["total"] = round(sum(v for k, v in summary["timings_s"].items()), 3)
+    summary["files"] = {
+        "report": str(out / "report.html"),
+        "summary": str(out / "summary.json"),
+        "bounds": str(bounds_path),
+        "store": str(store.root),
+    }
+    page = report_page(summary, figures)
+    write_bytes_atomic(out / "report.html", page.encode())
+    write_bytes_atomic(
+        out / "summary.json", (json.dumps(summary, indent=2, default=_json_default) + "\n").encode()
+    )
+    return summary
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    raise TypeError(f"not JSON-able: {type(value).__name__}")
+
+
+def _figures(problem, grid, table, reach, recall, runs) -> dict:
+    """The report's figures, in order: title -> matplotlib Figure."""
+    from verigan.report import reach_figures as rf
+
+    shape = grid.shape
+    r1, r2 = reach["p1"], reach["p2"]
+    figs = {
+        "P1: cells certified safe": rf.safe_map(
+            grid.p_edges, grid.theta_edges, r1.safe.reshape(shape), reach["failure"].reshape(shape)
+        ),
+        "P2: reachable sets": rf.reachable_sets(
+            grid.p_edges, grid.theta_edges, r2.reach.reshape((-1, *shape)), int(r2.converged_step)
+        ),
+        "Control bounds": _bounds_figure(grid, table, problem),
+    }
+    if recall is not None:
+        from verigan.recall import Distances, extremes, radii, recall_curve
+        from verigan.report import recall_figures as qf
+
+        d = Distances(
+            recall["lower"],
+            recall["upper"],
+            recall["z_best"],
+            recall["converged"],
+            recall["splits"],
+            problem.settings.recall_tol,
+        )
+        r = radii(d.upper)
+        figs["Recall curve"] = qf.recall_curves(
+            r, {"generator": (recall_curve(d.upper, r), recall_curve(d.lower, r))}
+        )
+        figs["Distance histogram"] = qf.distance_histograms({"generator": d})
+        closest, furthest = extremes(d.upper, k=4)
+        pick = np.r_[closest, furthest]
+        # the generated images are the attained points of the certified upper bounds, drawn for comparison
+        figs["Closest and furthest held-out images"] = qf.image_pairs(
+            recall["images"][pick],
+            recall["generated"][pick],
+            d.upper[pick],
+            [f"closest {i + 1}" for i in range(len(closest))]
+            + [f"furthest {i + 1}" for i in range(len(furthest))],
+        )
+    if runs is not None:
+        from verigan.report import simulate_figures as sf
+
+        figs["Closed-loop trajectories"] = sf.trajectories(runs)
+        figs["Controller predictions"] = sf.predictions(runs)
+    return figs
+
+
+def _bounds_figure(grid, table, problem):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 3.6), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
+    shape = grid.shape
+    for ax, name, values in ((axes[0], "φ_min", table.phi_min), (axes[1], "φ_max", table.phi_max)):
+        v = values.reshape(shape)
+        mesh = ax.pcolormesh(
+            grid.p_edges, grid.theta_edges, np.ma.masked_invalid(v).T, cmap="coolwarm", shading="flat"
+        )
+        fig.colorbar(mesh, ax=ax, label=f"{name} (deg)")
+        ax.set_xlabel(f"{problem.state_names[0]}")
+        ax.set_title(f"certified {name} per cell")
+    axes[0].set_ylabel(f"{problem.state_names[1]}")
+    return fig
