@@ -155,15 +155,34 @@ def test_example_user_dynamics_is_slower_than_the_taxi(tmp_path):
     assert ((hi[:, 1] - lo[:, 1]) < (t_hi[:, 1] - t_lo[:, 1])).all()  # 3 m/s turns less per step than 5 m/s
 
 
-def test_missing_embedded_networks_are_a_clear_error(tmp_path):
-    from importlib import resources
+def test_missing_embedded_networks_are_a_clear_error(tmp_path, monkeypatch):
+    import importlib
+    import types
 
     from verigan.pipeline import embedded_problem
 
-    if (resources.files("verigan") / "data" / "models" / "controller.nnet").is_file():
-        pytest.skip("the shipped networks are installed")
-    with pytest.raises(InputError, match="shipped networks are missing"):
+    run_module = importlib.import_module("verigan.pipeline.run")  # the attribute `run` is the function
+
+    (tmp_path / "verigan" / "data" / "models").mkdir(parents=True)  # an installation without the models
+    monkeypatch.setattr(
+        run_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package)
+    )
+    with pytest.raises(InputError, match=r"generator_supervised.nnet: the shipped networks are missing") as e:
         run(embedded_problem(), tmp_path / "out")
+    assert "examples/taxi.toml" in e.value.hint
+
+
+def test_cells_without_a_sound_successor_box_become_unknown():
+    from verigan.pipeline.run import usable_table
+    from verigan.reach.cells import ControlTable, Grid, Partition
+
+    part = Partition.from_grid(Grid(np.linspace(-11, 11, 5), np.linspace(-30, 30, 5)))
+    lo, hi = np.full(16, -5.0), np.full(16, 5.0)
+    lo[3], hi[5], lo[7] = -95.0, 89.9, np.nan  # |φ| ≥ 90°; a turn past 90° within the step; no bounds
+    table, unusable = usable_table(ControlTable(part, lo, hi, lo * 0, hi * 0, np.zeros(16, dtype=bool)))
+    assert np.flatnonzero(unusable).tolist() == [3, 5]
+    assert np.flatnonzero(table.unknown()).tolist() == [3, 5, 7]
+    np.testing.assert_array_equal(table.phi_min[:3], lo[:3])
 
 
 def _verigan(*args) -> list[str]:
