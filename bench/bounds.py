@@ -124,9 +124,8 @@ def main():
         report("paper rules, serial DeepZ", t_base, nb, splits, conv, base_gaps)
         sub = np.concatenate([cb.gap_min[:nb], cb.gap_max[:nb]])
         print(f"speed ratio (same {nb} cells, per cell): {(t_base / nb) / (t_verigan / len(cells)):.1f}x")
-        print(
-            f"  verigan on those cells: both converged {np.mean(cb.converged[:nb]):.1%}, median gap {np.median(sub):.2e}"
-        )
+        both = np.mean(cb.converged[:nb])
+        print(f"  verigan on those cells: both converged {both:.1%}, median gap {np.median(sub):.2e}")
 
     nc = min(args.budget_cells, len(cells))
     for budget in args.budgets:

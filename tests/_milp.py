@@ -29,7 +29,7 @@ def milp_maximum(network, lower, upper, c) -> float:
     ub = np.full(n_var, np.inf)
     integrality = np.zeros(n_var)
     lb[:n0], ub[:n0] = lower, upper
-    rows, lo_c, hi_c = [], [], []
+    lo_c, hi_c = [], []
     A = lil_matrix((4 * sum(sizes) + sizes[-1], n_var))
     r = 0
     prev = np.arange(n0)

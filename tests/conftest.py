@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+
 @pytest.fixture(autouse=True)
 def _strict_numpy():
     with np.errstate(all="raise", under="ignore"):
