@@ -232,3 +232,17 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     reference = run(load_problem(path), whole)
     _same(_bounds(killed), _bounds(whole))
     assert summary["headline"] == reference["headline"]
+
+
+def test_a_foreign_or_corrupt_chunk_is_named(tmp_path):
+    from verigan._errors import StoreError
+
+    problem = load_problem(write_problem(tmp_path / "p"))
+    summary = run(problem, tmp_path / "out")
+    store = Store(tmp_path / "out" / "store")
+    store.put(summary["bounds"]["store_key"], 1, {"phi_min": np.zeros(3)})
+    with pytest.raises(StoreError, match="chunk-00001.npz: not a chunk of this grid"):
+        run(problem, tmp_path / "out")
+    (store.folder(summary["bounds"]["store_key"]) / "chunk-00001.npz").write_bytes(b"garbage")
+    with pytest.raises(StoreError, match="chunk-00001.npz: unreadable store chunk"):
+        run(problem, tmp_path / "out")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verigan._errors import InputError, ProblemError, VeriganError
+from verigan._errors import InputError, ProblemError, StoreError, VeriganError
 from verigan.networks.network import Network
 from verigan.pipeline.problem import Problem, Settings, load_dynamics
 from verigan.pipeline.store import Store, key_of, write_bytes_atomic, write_npz_atomic
@@ -149,10 +149,8 @@ def load_networks(problem: Problem) -> Networks:
             "(φ = coeffs · outputs; give coeffs = [] for a network whose one output is φ)"
         )
     if controller is not None and controller.n_outputs != 2:
-        controller_ok = False
-    else:
-        controller_ok = controller is not None
-    return Networks(control, generator, controller if controller_ok else None, sources)
+        controller = None  # the simulations need (p̂, θ̂); the verification does not
+    return Networks(control, generator, controller, sources)
 
 
 def cells(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -244,8 +242,10 @@ def compute_bounds(
     for i, chunk in done.items():
         size = spans[i][1].stop - spans[i][1].start if i < len(spans) else -1
         if any(k not in chunk for k in _CHUNK_KEYS) or chunk["phi_min"].shape != (size,):
-            raise VeriganError(
-                f"{store.folder(key)}/chunk-{i:05d}.npz: not a chunk of this grid",
+            raise StoreError(
+                f"{store.folder(key)}/chunk-{i:05d}.npz: not a chunk of this grid "
+                f"(expected {size} cells with {', '.join(_CHUNK_KEYS)})",
+                hint="delete the file; the run recomputes that chunk",
             )
     todo = [(i, sl) for i, sl in spans if i not in done]
     counter = [sum(sl.stop - sl.start for i, sl in spans if i in done)]
