@@ -29,9 +29,7 @@ def write_problem(folder: Path, extra: str = "", *, grid=(4, 4), **settings) -> 
     ``extra`` is added at the top."""
     write_networks(folder)
     values = {**TINY, **settings}
-    lines = "\n".join(
-        f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}" for k, v in values.items()
-    )
+    lines = "\n".join(f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}" for k, v in values.items())
     text = f"""
 name = "tiny"
 generator = "gen.nnet"

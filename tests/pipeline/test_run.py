@@ -38,9 +38,7 @@ def _same(a: dict, b: dict) -> None:
 def test_run_writes_report_summary_and_bounds(tmp_path):
     problem = load_problem(write_problem(tmp_path / "p"))
     seen = []
-    summary = run(
-        problem, tmp_path / "out", progress=lambda stage, done, total: seen.append((stage, done, total))
-    )
+    summary = run(problem, tmp_path / "out", progress=lambda stage, done, total: seen.append((stage, done, total)))
     out = tmp_path / "out"
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["headline"] == summary["headline"]
@@ -79,10 +77,7 @@ def test_rerun_reuses_every_chunk_and_settings_change_the_key(tmp_path):
     assert again["bounds"]["computed_chunks"] == 0 and again["bounds"]["reused_chunks"] == 4
     assert again["headline"] == first["headline"]
     other = run(load_problem(write_problem(tmp_path / "p", max_splits=5)), tmp_path / "out")
-    assert (
-        other["bounds"]["computed_chunks"] == 4
-        and other["bounds"]["store_key"] != first["bounds"]["store_key"]
-    )
+    assert other["bounds"]["computed_chunks"] == 4 and other["bounds"]["store_key"] != first["bounds"]["store_key"]
 
 
 def test_workers_give_identical_results(tmp_path):
@@ -164,9 +159,7 @@ def test_missing_embedded_networks_are_a_clear_error(tmp_path, monkeypatch):
     run_module = importlib.import_module("verigan.pipeline.run")  # the attribute `run` is the function
 
     (tmp_path / "verigan" / "data" / "models").mkdir(parents=True)  # an installation without the models
-    monkeypatch.setattr(
-        run_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package)
-    )
+    monkeypatch.setattr(run_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package))
     with pytest.raises(InputError, match=r"generator_supervised.nnet: the shipped networks are missing") as e:
         run(embedded_problem(), tmp_path / "out")
     assert "examples/taxi.toml" in e.value.hint

@@ -29,15 +29,11 @@ from verigan._errors import InputError
 @click.option("--max-splits", type=int, default=None, help="Branch-and-bound bisections per bound.")
 @click.option("--latent-bound", type=float, default=None, help="Latent box [-B, B]².")
 @click.option("--chunk-size", type=int, default=None, help="Cells per stored, independent chunk.")
-@click.option(
-    "--recall-images", type=int, default=None, help="Held-out rendered images for recall (0: skip)."
-)
+@click.option("--recall-images", type=int, default=None, help="Held-out rendered images for recall (0: skip).")
 @click.option("--recall-max-splits", type=int, default=None, help="Splits per recall image.")
 @click.option("--simulate/--no-simulate", default=None, help="Closed-loop simulations (taxi only).")
 @click.option("--seed", type=int, default=None, help="Seed of the held-out set and the simulations.")
-@click.option(
-    "--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for the bounds."
-)
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for the bounds.")
 @click.option(
     "--ray",
     "ray_address",

@@ -333,9 +333,7 @@ def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
 def _resolve_dynamics_spec(path: Path, spec: str) -> str:
     module, sep, func = spec.rpartition(":")
     if not sep or not module or not func:
-        raise ProblemError(
-            f'{path}: dynamics {spec!r}: expected "taxi", "module:function" or "file.py:function"'
-        )
+        raise ProblemError(f'{path}: dynamics {spec!r}: expected "taxi", "module:function" or "file.py:function"')
     if module.endswith(".py"):
         file = Path(module)
         if not file.is_absolute():
@@ -351,9 +349,7 @@ def load_dynamics(spec: str, *, source="dynamics") -> Callable:
     module_name, _, func = spec.rpartition(":")
     try:
         if module_name.endswith(".py"):
-            loader = importlib.util.spec_from_file_location(
-                f"verigan_dynamics_{Path(module_name).stem}", module_name
-            )
+            loader = importlib.util.spec_from_file_location(f"verigan_dynamics_{Path(module_name).stem}", module_name)
             if loader is None or loader.loader is None:
                 raise ImportError(f"cannot load {module_name}")
             module = importlib.util.module_from_spec(loader)

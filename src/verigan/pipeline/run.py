@@ -164,9 +164,7 @@ def bounds_key(problem: Problem, control: Network) -> str:
     """The store key of the control bounds: network weights, grid, latent box and B&B settings."""
     s = problem.settings
     weights = [a for layer in zip(control.weights, control.biases, strict=True) for a in layer]
-    transforms = [
-        np.asarray(x, dtype=np.float64) for x in (control.input_offset, control.input_scale) if x is not None
-    ]
+    transforms = [np.asarray(x, dtype=np.float64) for x in (control.input_offset, control.input_scale) if x is not None]
     domain = [] if control.domain is None else [np.asarray(d, dtype=np.float64) for d in control.domain]
     settings = {
         "stage": "bounds",
@@ -182,9 +180,7 @@ def bounds_key(problem: Problem, control: Network) -> str:
     return key_of(settings, *weights, *transforms, *domain)
 
 
-def chunk_bounds(
-    control: Network, lower, upper, settings: Settings, latent_bound: float, progress=None
-) -> dict:
+def chunk_bounds(control: Network, lower, upper, settings: Settings, latent_bound: float, progress=None) -> dict:
     """Control bounds of one chunk of cells: one independent `control_bounds` call -> arrays to store."""
     from verigan.optimize import control_bounds
 
@@ -305,9 +301,7 @@ def _ray_bounds(problem, control, lower, upper, todo, address, finished, counter
     remote = ray.remote(chunk_bounds)
     s = problem.settings
     control_ref = ray.put(control)
-    refs = {
-        remote.remote(control_ref, lower[sl], upper[sl], s, problem.latent_bound): (i, sl) for i, sl in todo
-    }
+    refs = {remote.remote(control_ref, lower[sl], upper[sl], s, problem.latent_bound): (i, sl) for i, sl in todo}
     while refs:
         ready, _ = ray.wait(list(refs), num_returns=1)
         for ref in ready:
@@ -396,9 +390,7 @@ def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
         raise ProblemError(f"{where}: must return (lower (C, 2), upper (C, 2)), got {type(result).__name__}")
     lo, hi = (np.asarray(a, dtype=np.float64) for a in result)
     if lo.shape != (idx.size, 2) or hi.shape != (idx.size, 2):
-        raise ProblemError(
-            f"{where}: returned shapes {lo.shape} and {hi.shape}, expected ({idx.size}, 2) each"
-        )
+        raise ProblemError(f"{where}: returned shapes {lo.shape} and {hi.shape}, expected ({idx.size}, 2) each")
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (lo > hi).any():
         raise ProblemError(f"{where}: returned boxes that are not finite or have lower > upper")
     out_lo[idx], out_hi[idx] = lo, hi
@@ -429,8 +421,7 @@ def compute_recall(problem: Problem, generator: Network, store: Store, progress:
     images, states = held_out_set(problem)
     if generator.n_outputs != images[0].size:
         raise ProblemError(
-            f"{problem.source}: generator gives {generator.n_outputs} pixels; "
-            f"rendered images have {images[0].size}"
+            f"{problem.source}: generator gives {generator.n_outputs} pixels; rendered images have {images[0].size}"
         )
     lo, hi = latent_box(problem.latent_bound)
     weights = [a for layer in zip(generator.weights, generator.biases, strict=True) for a in layer]
@@ -446,11 +437,7 @@ def compute_recall(problem: Problem, generator: Network, store: Store, progress:
         images,
         states,
         *weights,
-        *[
-            np.asarray(x, dtype=np.float64)
-            for x in (generator.input_offset, generator.input_scale)
-            if x is not None
-        ],
+        *[np.asarray(x, dtype=np.float64) for x in (generator.input_offset, generator.input_scale) if x is not None],
     )
     store.open(key, {"stage": "recall", "images": len(images)})
     n = len(images)
@@ -547,9 +534,7 @@ def run(
     timings["load"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    b, info = compute_bounds(
-        problem, nets.control, store, workers=workers, ray_address=ray_address, progress=progress
-    )
+    b, info = compute_bounds(problem, nets.control, store, workers=workers, ray_address=ray_address, progress=progress)
     timings["bounds"] = time.perf_counter() - start
     p_edges, t_edges = problem.edges()
     grid = Grid(p_edges, t_edges)
@@ -562,9 +547,7 @@ def run(
         {
             "p_edges": p_edges,
             "theta_edges": t_edges,
-            **{
-                k: b[k].reshape(grid.shape) for k in ("phi_min", "phi_max", "gap_min", "gap_max", "converged")
-            },
+            **{k: b[k].reshape(grid.shape) for k in ("phi_min", "phi_max", "gap_min", "gap_max", "converged")},
             "n_splits_min": b["n_splits"][:, 0].reshape(grid.shape),
             "n_splits_max": b["n_splits"][:, 1].reshape(grid.shape),
             "settings": np.array(json.dumps(problem.to_dict(), sort_keys=True)),
@@ -680,9 +663,7 @@ def run(
     }
     page = report_page(summary, figures)
     write_bytes_atomic(out / "report.html", page.encode())
-    write_bytes_atomic(
-        out / "summary.json", (json.dumps(summary, indent=2, default=_json_default) + "\n").encode()
-    )
+    write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=2, default=_json_default) + "\n").encode())
     return summary
 
 
@@ -722,9 +703,7 @@ def _figures(problem, grid, table, reach, recall, runs) -> dict:
             problem.settings.recall_tol,
         )
         r = radii(d.upper)
-        figs["Recall curve"] = qf.recall_curves(
-            r, {"generator": (recall_curve(d.upper, r), recall_curve(d.lower, r))}
-        )
+        figs["Recall curve"] = qf.recall_curves(r, {"generator": (recall_curve(d.upper, r), recall_curve(d.lower, r))})
         figs["Distance histogram"] = qf.distance_histograms({"generator": d})
         closest, furthest = extremes(d.upper, k=4)
         pick = np.r_[closest, furthest]
@@ -733,8 +712,7 @@ def _figures(problem, grid, table, reach, recall, runs) -> dict:
             recall["images"][pick],
             recall["generated"][pick],
             d.upper[pick],
-            [f"closest {i + 1}" for i in range(len(closest))]
-            + [f"furthest {i + 1}" for i in range(len(furthest))],
+            [f"closest {i + 1}" for i in range(len(closest))] + [f"furthest {i + 1}" for i in range(len(furthest))],
         )
     if runs is not None:
         from verigan.report import simulate_figures as sf
@@ -752,9 +730,7 @@ def _bounds_figure(grid, table, problem):
     shape = grid.shape
     for ax, name, values in ((axes[0], "φ_min", table.phi_min), (axes[1], "φ_max", table.phi_max)):
         v = values.reshape(shape)
-        mesh = ax.pcolormesh(
-            grid.p_edges, grid.theta_edges, np.ma.masked_invalid(v).T, cmap="coolwarm", shading="flat"
-        )
+        mesh = ax.pcolormesh(grid.p_edges, grid.theta_edges, np.ma.masked_invalid(v).T, cmap="coolwarm", shading="flat")
         fig.colorbar(mesh, ax=ax, label=f"{name} (deg)")
         ax.set_xlabel(f"{problem.state_names[0]}")
         ax.set_title(f"certified {name} per cell")

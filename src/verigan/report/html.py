@@ -36,9 +36,7 @@ def _pct(x) -> str:
 
 
 def _table(rows: Mapping) -> str:
-    cells = "".join(
-        f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(_fmt(v))}</td></tr>" for k, v in rows.items()
-    )
+    cells = "".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(_fmt(v))}</td></tr>" for k, v in rows.items())
     return f"<table>{cells}</table>"
 
 
@@ -48,9 +46,7 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def report_page(
-    summary: Mapping, figures: Mapping[str, Figure], *, captions: Mapping[str, str] | None = None
-) -> str:
+def report_page(summary: Mapping, figures: Mapping[str, Figure], *, captions: Mapping[str, str] | None = None) -> str:
     """The HTML page of a run.
 
     Arguments:
