@@ -34,9 +34,7 @@ def load_generator(spec: str):
     if spec == "published":
         path = SHARED / "supervised_mlp.nnet"
         if not path.exists():
-            raise SystemExit(
-                f"{path} not found: ../shared/models/published is needed (or --generator embedded)"
-            )
+            raise SystemExit(f"{path} not found: ../shared/models/published is needed (or --generator embedded)")
         net = load_nnet(path, normalization="ignore", input_scale=PUBLISHED_SCALE)
     else:
         from verigan.networks.embedded import embedded_generator
@@ -50,10 +48,10 @@ def _certify(args):
     from verigan.recall import certified_distance, latent_box
 
     lo, hi = latent_box(0.8)
-    d = certified_distance(
-        load_generator(spec), images, states, latent_lower=lo, latent_upper=hi, tol=tol, max_splits=max_splits
-    )
-    return d.lower, d.upper, d.converged, d.splits
+    net = load_generator(spec)
+    cpu = time.process_time()
+    d = certified_distance(net, images, states, latent_lower=lo, latent_upper=hi, tol=tol, max_splits=max_splits)
+    return d.lower, d.upper, d.converged, d.splits, np.array([time.process_time() - cpu])
 
 
 def _sample(args):
@@ -61,9 +59,7 @@ def _sample(args):
     from verigan.recall import latent_box, sampled_distance
 
     lo, hi = latent_box(0.8)
-    return sampled_distance(
-        load_generator(spec), images, states, latent_lower=lo, latent_upper=hi, samples=samples
-    )
+    return sampled_distance(load_generator(spec), images, states, latent_lower=lo, latent_upper=hi, samples=samples)
 
 
 def _pool_map(fn, jobs, workers):
@@ -105,17 +101,15 @@ def main(argv=None) -> None:
     start = time.perf_counter()
     out = _pool_map(_certify, [(a.generator, flat[p], s2[p], a.tol, a.max_splits) for p in parts], a.workers)
     seconds = time.perf_counter() - start
-    lower, upper, converged, splits = (np.concatenate(x) for x in zip(*out, strict=True))
+    lower, upper, converged, splits, cpu = (np.concatenate(x) for x in zip(*out, strict=True))
     gap = upper - lower
     print(f"certified: {n} images in {seconds:.1f} s = {n / seconds:.1f} images/s ({a.workers} workers)")
+    print(f"  CPU time {cpu.sum():.1f} s = {n / cpu.sum():.1f} images per CPU-second (what an idle machine gives)")
     print(
         f"  converged (gap ≤ {a.tol:g}): {converged.mean():.1%}; splits per image "
         f"median {np.median(splits):.0f}, p90 {np.percentile(splits, 90):.0f}, max {splits.max()}"
     )
-    print(
-        "  gap percentiles 50/90/99/max: "
-        + " / ".join(f"{np.percentile(gap, q):.2e}" for q in (50, 90, 99, 100))
-    )
+    print("  gap percentiles 50/90/99/max: " + " / ".join(f"{np.percentile(gap, q):.2e}" for q in (50, 90, 99, 100)))
     print(f"  distance (upper) median {np.median(upper):.4f}, range [{upper.min():.4f}, {upper.max():.4f}]")
 
     # Sampling at equal time: time 1024 grid points per image on the first jobs (same workers), then spend
@@ -136,10 +130,7 @@ def main(argv=None) -> None:
         f"  sampled − certified upper: median {np.median(over):.2e}, p90 {np.percentile(over, 90):.2e}, "
         f"max {over.max():.2e}; sampled above certified upper + tol for {(over > a.tol).mean():.1%} of images"
     )
-    print(
-        f"  sampled − certified lower: min {(sampled - lower).min():.2e} "
-        "(≥ 0: no sample beats a certified bound)"
-    )
+    print(f"  sampled − certified lower: min {(sampled - lower).min():.2e} (≥ 0: no sample beats a certified bound)")
     print(f"  ratio of time: certified / sampling = {seconds / s_seconds:.2f} (the machine is shared: noisy)")
 
 
