@@ -18,7 +18,7 @@ The TOML file (paths relative to the file; every key optional unless said)::
     names = ["p", "theta"]
     lower = [-11.0, -30.0]
     upper = [11.0, 30.0]
-    grid = [16, 16]
+    grid = [32, 32]
 
     [failure]                           # P1: a cell not inside this box fails
     safe_lower = [-10.0, -inf]
@@ -31,7 +31,7 @@ The TOML file (paths relative to the file; every key optional unless said)::
 
     [settings]                          # how hard to try; all overridable from the command line
     tol = 0.01  max_splits = 250  chunk_size = 64  grid_exit = "clamp"
-    recall_images = 200  recall_tol = 0.01  recall_max_splits = 60  simulate = true  seed = 8
+    recall_images = 500  recall_tol = 0.01  recall_max_splits = 60  simulate = true  seed = 8
 
 A user dynamics function has the signature ``successor_boxes(state_lower (C, 2), state_upper (C, 2),
 phi_min (C,), phi_max (C,)) -> (lower (C, 2), upper (C, 2))``: a box containing every state one control
@@ -86,7 +86,7 @@ class Settings:
     batch_size: int = 2048
     chunk_size: int = 64
     grid_exit: str = "clamp"
-    recall_images: int = 200
+    recall_images: int = 500
     recall_tol: float = 0.01
     recall_max_splits: int = 60
     recall_chunk: int = 50
@@ -165,7 +165,7 @@ def embedded_problem(settings: Settings | None = None) -> Problem:
         state_names=("p", "theta"),
         state_lower=(-11.0, -30.0),
         state_upper=(11.0, 30.0),
-        grid=(16, 16),
+        grid=(32, 32),
         safe_lower=(-10.0, -math.inf),
         safe_upper=(10.0, math.inf),
         initial_lower=(-10.0, -10.0),
