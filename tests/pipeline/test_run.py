@@ -126,6 +126,10 @@ def test_user_dynamics_plug_into_the_successor_graph(tmp_path):
     builtin = run(load_problem(write_problem(folder)), tmp_path / "builtin")
     mine = run(load_problem(write_problem(folder, 'dynamics = "mine.py:successor_boxes"')), tmp_path / "mine")
     assert mine["headline"] == builtin["headline"] and mine["reach"] == builtin["reach"]
+    module = run(
+        load_problem(write_problem(folder, 'dynamics = "verigan.reach.dynamics:successor_boxes"')), tmp_path / "mod"
+    )
+    assert module["headline"] == builtin["headline"]
     for func, message in (
         ("wrong_shape", r"returned shapes \(1, 2\)"),
         ("fails", "raised RuntimeError: no model"),
@@ -184,8 +188,8 @@ def _verigan(*args) -> list[str]:
 
 def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     """Kill a real `verigan run` with SIGKILL once some chunks are stored, restart it, compare."""
-    # 12 x 8 cells in chunks of 2 with a budget that never converges (tol tiny): ~50 chunks, a few seconds
-    path = write_problem(tmp_path / "p", grid=(12, 8), chunk_size=2, max_splits=40, tol=1e-12)
+    # 16 x 8 cells in chunks of 2 with a budget that never converges (tol tiny): 64 chunks, ~30 ms each here
+    path = write_problem(tmp_path / "p", grid=(16, 8), chunk_size=2, max_splits=100, tol=1e-12)
     env = {**os.environ, "PYTHONPATH": str(Path.cwd())}
     killed = tmp_path / "killed"
     proc = subprocess.Popen(
@@ -203,7 +207,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
             n_chunks = sum(len(list(f.glob("chunk-*.npz"))) for f in folders)
             if n_chunks >= 5:
                 break
-            time.sleep(0.01)
+            time.sleep(0.005)
         assert proc.poll() is None, "the run finished before it could be killed: make it longer"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
@@ -214,7 +218,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert not (killed / "summary.json").exists()
     (key,) = [f.name for f in store.root.iterdir() if f.is_dir()]
     stored = store.chunks(key)  # readable after the kill
-    assert 5 <= len(stored) < 48
+    assert 5 <= len(stored) < 64
     resumed = subprocess.run(
         _verigan("run", str(path), "--out", str(killed)), env=env, capture_output=True, text=True, timeout=120
     )
