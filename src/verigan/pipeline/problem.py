@@ -29,9 +29,11 @@ The TOML file (paths relative to the file; every key optional unless said)::
     upper = [10.0, 10.0]
     max_steps = 50
 
-    [settings]                          # how hard to try; all overridable from the command line
-    tol = 0.01  max_splits = 250  chunk_size = 64  grid_exit = "clamp"
-    recall_images = 500  recall_tol = 0.01  recall_max_splits = 60  simulate = true  seed = 8
+    [settings]                          # how hard to try (`Settings`); overridable from the command line
+    tol = 0.01
+    max_splits = 250
+    chunk_size = 64
+    recall_images = 500
 
 A user dynamics function has the signature ``successor_boxes(state_lower (C, 2), state_upper (C, 2),
 phi_min (C,), phi_max (C,)) -> (lower (C, 2), upper (C, 2))``: a box containing every state one control
