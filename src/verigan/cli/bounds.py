@@ -72,15 +72,9 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 
 
 @click.command()
-@click.option(
-    "--network", type=click.Path(path_type=Path), help="Full network (z1, z2, p, θ) -> φ or (p̂, θ̂)."
-)
-@click.option(
-    "--generator", type=click.Path(path_type=Path), help="Compose on the fly: the generator G(z, s)."
-)
-@click.option(
-    "--controller", type=click.Path(path_type=Path), help="Compose on the fly: the image controller."
-)
+@click.option("--network", type=click.Path(path_type=Path), help="Full network (z1, z2, p, θ) -> φ or (p̂, θ̂).")
+@click.option("--generator", type=click.Path(path_type=Path), help="Compose on the fly: the generator G(z, s).")
+@click.option("--controller", type=click.Path(path_type=Path), help="Compose on the fly: the image controller.")
 @network_conventions
 @click.option(
     "--coeffs",
@@ -104,14 +98,17 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 @click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="P0 P1")
 @click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="T0 T1")
 @click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
-@click.option(
-    "--tol", type=float, default=1e-4, show_default=True, help="Absolute gap (degrees) to converge."
-)
+@click.option("--tol", type=float, default=1e-4, show_default=True, help="Absolute gap (degrees) to converge.")
 @click.option("--max-splits", type=int, default=1000, show_default=True, help="Bisections per bound.")
-@click.option(
-    "--branching", type=click.Choice(["sensitivity", "widest"]), default="sensitivity", show_default=True
-)
+@click.option("--branching", type=click.Choice(["sensitivity", "widest"]), default="sensitivity", show_default=True)
 @click.option("--batch-size", type=int, default=2048, show_default=True, help="Sub-boxes per bound call.")
+@click.option(
+    "--splits-per-round",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Sub-boxes each bound's search bisects per round (1: best-first).",
+)
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="bounds.npz")
 def cli(
     network,
@@ -131,6 +128,7 @@ def cli(
     max_splits,
     branching,
     batch_size,
+    splits_per_round,
     out,
 ):
     """Certified per-cell control bounds [φ_min, φ_max] over a (p, θ) grid × latent box.
@@ -175,8 +173,8 @@ def cli(
         raise InputError(f"--grid must be positive, got {n_p} {n_t}")
     if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
         raise InputError("--p-range and --theta-range must be increasing")
-    if not tol > 0 or max_splits < 0 or batch_size < 2:
-        raise InputError("--tol must be > 0, --max-splits >= 0 and --batch-size >= 2")
+    if not tol > 0 or max_splits < 0 or batch_size < 2 or splits_per_round < 1:
+        raise InputError("--tol must be > 0, --max-splits >= 0, --batch-size >= 2 and --splits-per-round >= 1")
     p_edges = np.linspace(p_range[0], p_range[1], n_p + 1)
     t_edges = np.linspace(theta_range[0], theta_range[1], n_t + 1)
     settings = {
@@ -193,6 +191,7 @@ def cli(
         "tol": tol,
         "max_splits": max_splits,
         "branching": branching,
+        "splits_per_round": splits_per_round,
         "bounds_version": BOUNDS_VERSION,
     }
     settings_hash = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
@@ -276,13 +275,12 @@ def cli(
                 max_splits=max_splits,
                 branching=branching,
                 batch_size=batch_size,
+                splits_per_round=splits_per_round,
                 progress=progress,
             )
         save()
         elapsed = time.monotonic() - start
-        click.echo(
-            f"computed {len(todo)} cells in {elapsed:.1f} s ({len(todo) / elapsed:.2f} cells/s)", err=True
-        )
+        click.echo(f"computed {len(todo)} cells in {elapsed:.1f} s ({len(todo) / elapsed:.2f} cells/s)", err=True)
     done = wanted & np.isfinite(state["phi_min"])
     conv = state["converged"][done]
     gaps = np.concatenate([state["gap_min"][done], state["gap_max"][done]])

@@ -54,7 +54,8 @@ def control_bounds(
     max_splits: int = 1000,
     branching: str = "sensitivity",
     batch_size: int = 2048,
-    max_active: int = 512,
+    max_active: int = 1024,
+    splits_per_round: int | None = 1,
     progress: Callable[[IntArray, ControlBounds], None] | None = None,
 ) -> ControlBounds:
     """Certified ``[min, max]`` of φ over each cell, by batched branch and bound.
@@ -63,7 +64,7 @@ def control_bounds(
         network: maps ``(z1, z2, p, θ)`` (physical units) to φ (degrees), one output.
         state_lower, state_upper: cells ``(C, 2)`` in ``(p m, θ deg)``.
         latent_bound: the latent box is ``[-latent_bound, latent_bound]^2`` (the paper: 0.8).
-        tol, max_splits, branching, batch_size, max_active: as in `maximize`, per bound.
+        tol, max_splits, branching, batch_size, max_active, splits_per_round: as in `maximize`, per bound.
         progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
 
     Returns:
@@ -107,6 +108,7 @@ def control_bounds(
         branching=branching,
         batch_size=batch_size,
         max_active=max_active,
+        splits_per_round=splits_per_round,
         on_finish=on_finish,
     )
     everything = {
