@@ -93,15 +93,11 @@ def main():
     def report(name, seconds, n_cells, splits, converged, gaps):
         print(f"{name}: {n_cells} cells in {seconds:.1f} s = {n_cells / seconds:.3f} cells/s")
         print(f"  splits per bound: median {np.median(splits):.0f}, max {np.max(splits):.0f}")
-        print(
-            f"  both bounds converged: {np.mean(converged):.1%} of cells; single bounds: {np.mean(gaps <= 1e-4):.1%}"
-        )
+        print(f"  both bounds converged: {np.mean(converged):.1%} of cells; single bounds: {np.mean(gaps <= 1e-4):.1%}")
         q = np.quantile(gaps, [0.5, 0.9, 0.99, 1.0])
         print(f"  gap (deg): median {q[0]:.2e}, p90 {q[1]:.2e}, p99 {q[2]:.2e}, max {q[3]:.3g}")
 
-    print(
-        f"network {args.network.name}, latent 0.8, tol 1e-4, max splits {args.max_splits}, {args.branching}"
-    )
+    print(f"network {args.network.name}, latent 0.8, tol 1e-4, max splits {args.max_splits}, {args.branching}")
     t0 = time.perf_counter()
     cb = control_bounds(net, lo, hi, max_splits=args.max_splits, branching=args.branching)
     t_verigan = time.perf_counter() - t0

@@ -49,9 +49,7 @@ def recall_curve(distances, radii):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument(
-        "--heldout", required=True, type=Path, help="held-out renders (HDF5, VerifyGAN layout)"
-    )
+    parser.add_argument("--heldout", required=True, type=Path, help="held-out renders (HDF5, VerifyGAN layout)")
     parser.add_argument("--supervised", type=Path, help="supervised MLP NNet (default: the shipped one)")
     parser.add_argument("--adversarial", type=Path, help="adversarial MLP NNet (default: the shipped one)")
     parser.add_argument("--controller", type=Path, help="controller NNet (default: the shipped one)")
@@ -79,9 +77,7 @@ def main(argv=None):
         "r_max": args.r_max,
     }
     curves = {}
-    print(
-        f"held-out renders: {args.heldout} ({len(data)} images; {n} used), z grid {args.z_grid}x{args.z_grid}"
-    )
+    print(f"held-out renders: {args.heldout} ({len(data)} images; {n} used), z grid {args.z_grid}x{args.z_grid}")
     for name, g in generators.items():
         t = time.perf_counter()
         d = nearest_distances(g, states, images, z_grid)
@@ -112,8 +108,7 @@ def main(argv=None):
             "mae_theta_deg": float(err[:, 1].mean()),
         }
         print(
-            f"controller {name:10s} MAE p {err[:, 0].mean():.3f} m  "
-            f"theta {err[:, 1].mean():.3f} deg (all {len(data)})"
+            f"controller {name:10s} MAE p {err[:, 0].mean():.3f} m  theta {err[:, 1].mean():.3f} deg (all {len(data)})"
         )
 
     if args.out:

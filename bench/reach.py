@@ -56,9 +56,7 @@ def main(argv=None):
     source = args.bounds or f"synthetic, widen {args.widen:g} deg"
     print(f"table       {source}: {shape[0]} x {shape[1]} = {c} cells")
 
-    t_box, (nl, nu) = best(
-        lambda: successor_boxes(part.lower, part.upper, table.phi_min, table.phi_max), args.repeat
-    )
+    t_box, (nl, nu) = best(lambda: successor_boxes(part.lower, part.upper, table.phi_min, table.phi_max), args.repeat)
     t_graph, graph = best(lambda: successor_graph(part, nl, nu, grid_exit=args.grid_exit), args.repeat)
     off = part.off_runway()
     t_p1, r1 = best(lambda: p1.solve(graph, off), args.repeat)

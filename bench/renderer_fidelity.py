@@ -52,9 +52,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-range", type=int, default=2000, help="renders over the paper's state range")
     parser.add_argument("--n-speed", type=int, default=1000, help="renders timed for the throughput")
-    parser.add_argument(
-        "--seeds", type=int, default=5, help="nuisance seeds for the renders at labelled states"
-    )
+    parser.add_argument("--seeds", type=int, default=5, help="nuisance seeds for the renders at labelled states")
     parser.add_argument("--sheet", type=Path, default=Path("renderer_fidelity.png"), help="contact sheet PNG")
     args = parser.parse_args(argv)
     folder = SHARED / "xplane" / "smaller_ims"
@@ -97,9 +95,7 @@ def main(argv=None):
     sample = datasets.sample_states(args.n_range, 1)
     obs = render.render(sample, seed=1, params=params)
     y = net.evaluate(obs.reshape(len(obs), -1).astype(np.float64))
-    print(
-        f"\nTinyTaxiNet on {args.n_range} renders over the paper's range (downtrack 322–522 m), per |θ| band"
-    )
+    print(f"\nTinyTaxiNet on {args.n_range} renders over the paper's range (downtrack 322–522 m), per |θ| band")
     print(f"{'|θ| band':<12}{'n':>6}  {'MAE p (m)':>10} {'MAE θ (°)':>10}  {'corr p':>7} {'corr θ':>7}")
     for lo, hi in ((0, 10), (10, 20), (20, 30)):
         rows = (np.abs(sample[:, 1]) >= lo) & (np.abs(sample[:, 1]) <= hi)
@@ -116,9 +112,7 @@ def main(argv=None):
         x = np.c_[z, sample[:, :2]] / np.array(PUBLISHED_INPUT_SCALE)
         g = (generator.evaluate(x) + 1) / 2  # the factor full_mlp_supervised.nnet folds into its first layer
         yg = net.evaluate(g)
-        print(
-            "reference: TinyTaxiNet on the published supervised MLP generator, same states, z ~ U[-0.8, 0.8]²"
-        )
+        print("reference: TinyTaxiNet on the published supervised MLP generator, same states, z ~ U[-0.8, 0.8]²")
         for lo, hi in ((0, 10), (10, 20), (20, 30)):
             rows = (np.abs(sample[:, 1]) >= lo) & (np.abs(sample[:, 1]) <= hi)
             ep = np.mean(np.abs(yg[rows, 0] - sample[rows, 0]))

@@ -93,9 +93,7 @@ def generator_image_std(generator, grid: np.ndarray, n_latent: int = 8) -> float
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--out", type=Path, default=ROOT / "src" / "verigan" / "data" / "renderer_params.json"
-    )
+    parser.add_argument("--out", type=Path, default=ROOT / "src" / "verigan" / "data" / "renderer_params.json")
     parser.add_argument("--maxiter", type=int, default=600)
     parser.add_argument("--from-params", type=Path, default=None, help="skip steps 1-2: start step 3 here")
     args = parser.parse_args(argv)
@@ -118,9 +116,7 @@ def main(argv=None) -> None:
 
     generator = load_nnet(SHARED / "models" / "published" / "supervised_mlp.nnet", normalization="ignore")
     best, errors = fit_tyre_clean(params, generator)
-    print(
-        "tyre_clean vs G (mean image + contrast): " + ", ".join(f"{k:g}: {v:.4f}" for k, v in errors.items())
-    )
+    print("tyre_clean vs G (mean image + contrast): " + ", ".join(f"{k:g}: {v:.4f}" for k, v in errors.items()))
     params = replace(params, tyre_clean=best)
 
     net = load_nnet(SHARED / "models" / "published" / "TinyTaxiNet.nnet", normalization="ignore")

@@ -30,9 +30,7 @@ def test_dataset_downtrack_option(tmp_path):
 
 def test_dataset_bad_params_file(tmp_path, capsys):
     (tmp_path / "p.json").write_text('{"camera": 1}')
-    code = main(
-        ["dataset", "--n", "2", "--params", str(tmp_path / "p.json"), "--out", str(tmp_path / "d.h5")]
-    )
+    code = main(["dataset", "--n", "2", "--params", str(tmp_path / "p.json"), "--out", str(tmp_path / "d.h5")])
     assert code == 2
     assert "p.json: unknown renderer parameter" in capsys.readouterr().err
 

@@ -45,12 +45,7 @@ def test_eval_agrees_with_independent_reference(rng, tmp_path, capsys, shape):
     path = published("TinyTaxiNet.nnet")
     x = rng.uniform(0, 1, size=shape)
     np.save(tmp_path / "x.npy", x)
-    assert (
-        main(
-            ["net", "eval", str(path), "--inputs", str(tmp_path / "x.npy"), "--out", str(tmp_path / "y.npy")]
-        )
-        == 0
-    )
+    assert main(["net", "eval", str(path), "--inputs", str(tmp_path / "x.npy"), "--out", str(tmp_path / "y.npy")]) == 0
     y = np.load(tmp_path / "y.npy")
     expected = _reference_nnet(path)(x.reshape(shape[0], 128))
     assert y.shape == (shape[0], 2)
@@ -79,9 +74,7 @@ def test_convert_with_conventions_to_pt_and_float32_onnx(rng, tmp_path, capsys):
     src = published("full_mlp_supervised.nnet")
     conventions = ["--nnet-normalization", "ignore", "--input-scale", *PUBLISHED_SCALE_ARGS]
     assert main(["net", "convert", str(src), str(tmp_path / "f.pt"), *conventions]) == 0
-    assert (
-        main(["net", "convert", str(src), str(tmp_path / "f.onnx"), "--dtype", "float32", *conventions]) == 0
-    )
+    assert main(["net", "convert", str(src), str(tmp_path / "f.onnx"), "--dtype", "float32", *conventions]) == 0
     full = load_nnet(src, normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     x = np.column_stack([rng.uniform(-1, 1, (50, 2)), rng.uniform(-11, 11, 50), rng.uniform(-30, 30, 50)])
     np.save(tmp_path / "x.npy", x)
@@ -100,9 +93,7 @@ def test_convert_with_conventions_to_pt_and_float32_onnx(rng, tmp_path, capsys):
         == 0
     )
     np.testing.assert_allclose(np.load(tmp_path / "y.npy"), full.evaluate(x), rtol=0, atol=1e-10)
-    np.testing.assert_allclose(
-        load_onnx(tmp_path / "f.onnx").evaluate(x), full.evaluate(x), rtol=0, atol=1e-3
-    )
+    np.testing.assert_allclose(load_onnx(tmp_path / "f.onnx").evaluate(x), full.evaluate(x), rtol=0, atol=1e-3)
 
 
 def test_compose_published_networks_gives_the_steering_network(rng, tmp_path, capsys):
@@ -120,13 +111,9 @@ def test_compose_published_networks_gives_the_steering_network(rng, tmp_path, ca
     ]  # fmt: skip
     assert main(args) == 0
     phi = load_nnet(out)
-    full = load_nnet(
-        published("full_mlp_supervised.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE
-    )
+    full = load_nnet(published("full_mlp_supervised.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     assert phi.layer_sizes == (*full.layer_sizes[:-1], 1)
-    x = np.column_stack(
-        [rng.uniform(-1, 1, (1000, 2)), rng.uniform(-11, 11, 1000), rng.uniform(-30, 30, 1000)]
-    )
+    x = np.column_stack([rng.uniform(-1, 1, (1000, 2)), rng.uniform(-11, 11, 1000), rng.uniform(-30, 30, 1000)])
     np.testing.assert_allclose(phi.evaluate(x)[:, 0], full.evaluate(x) @ [-0.74, -0.44], rtol=0, atol=1e-5)
 
 

@@ -91,9 +91,7 @@ def test_recall_image_convention_options(tmp_path, rng):
     ]
     assert main([*args, "--image-scale", "1", "--image-shift", "0"]) == 0
     r = np.load(out)
-    attained = np.sqrt(
-        ((net.evaluate(np.c_[r["z_best"], states[:, :2]]) - images.reshape(2, -1)) ** 2).sum(axis=1)
-    )
+    attained = np.sqrt(((net.evaluate(np.c_[r["z_best"], states[:, :2]]) - images.reshape(2, -1)) ** 2).sum(axis=1))
     assert np.all(attained <= r["upper"])
     assert not (tmp_path / "r_hist.png").exists()
 

@@ -25,14 +25,10 @@ def test_controller_gan_distill_chain(tmp_path, data_file):
     controller = load_nnet(tmp_path / "c" / "controller.nnet")
     assert controller.layer_sizes == (128, 8, 8, 8, 2)
     x = np.random.default_rng(0).uniform(0, 1, (4, 128))
-    assert np.allclose(
-        load_onnx(tmp_path / "c" / "controller.onnx").evaluate(x), controller.evaluate(x), atol=1e-4
-    )
+    assert np.allclose(load_onnx(tmp_path / "c" / "controller.onnx").evaluate(x), controller.evaluate(x), atol=1e-4)
     record = json.loads((tmp_path / "c" / "record.json").read_text())
     assert record["seed"] == 0 and record["profile"] == "smoke" and record["data"]["n"] == 48
-    assert (
-        record["command"].startswith("verigan train controller ") and "--profile smoke" in record["command"]
-    )
+    assert record["command"].startswith("verigan train controller ") and "--profile smoke" in record["command"]
     assert set(record["files"]) == {"controller.nnet", "controller.onnx"}
     assert record["code_version"]
 

@@ -95,9 +95,7 @@ def test_resume_equals_uninterrupted_with_grids(tmp_path, data):
     for module in ("generator", "discriminator"):
         sa, sb = getattr(resumed, module).state_dict(), getattr(straight, module).state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa)
-    assert sorted(p.name for p in (tmp_path / "samples").glob("*.png")) == [
-        f"gan_epoch_{e:04d}.png" for e in (1, 2, 3)
-    ]
+    assert sorted(p.name for p in (tmp_path / "samples").glob("*.png")) == [f"gan_epoch_{e:04d}.png" for e in (1, 2, 3)]
 
 
 def test_save_and_load(tmp_path, data):
@@ -107,9 +105,7 @@ def test_save_and_load(tmp_path, data):
     z, s = torch.rand(3, 2), torch.rand(3, 2)
     with torch.no_grad():
         assert torch.equal(back.generator(z, s), result.generator(z, s))
-        assert torch.equal(
-            back.discriminator(back.generator(z, s), s), result.discriminator(result.generator(z, s), s)
-        )
+        assert torch.equal(back.discriminator(back.generator(z, s), s), result.discriminator(result.generator(z, s), s))
     assert back.config == result.config
     with pytest.raises(InputError, match="no trained GAN"):
         load_gan(tmp_path / "elsewhere")

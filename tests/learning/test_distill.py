@@ -41,9 +41,7 @@ def test_supervised_lowers_the_teacher_l1_and_matches_the_teacher(gan):
 
 
 def test_exported_generator_conventions(tmp_path, gan):
-    result = distill(
-        gan, DistillConfig(hidden=(8,), steps=2, batch_size=8, cache_size=32, checkpoint_every=2), seed=0
-    )
+    result = distill(gan, DistillConfig(hidden=(8,), steps=2, batch_size=8, cache_size=32, checkpoint_every=2), seed=0)
     net = result.network
     assert net.layer_sizes == (4, 8, 128)
     save_nnet(net, tmp_path / "g.nnet")
@@ -55,9 +53,7 @@ def test_exported_generator_conventions(tmp_path, gan):
     ignored = load_nnet(tmp_path / "g.nnet", normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     assert np.allclose(applied.evaluate(x), expected.double().numpy(), atol=1e-5)
     assert np.allclose(ignored.evaluate(x), applied.evaluate(x), rtol=0, atol=1e-12)
-    assert np.array_equal(applied.domain[0], [-1, -1, -11, -30]) and np.array_equal(
-        applied.domain[1], [1, 1, 11, 30]
-    )
+    assert np.array_equal(applied.domain[0], [-1, -1, -11, -30]) and np.array_equal(applied.domain[1], [1, 1, 11, 30])
 
 
 class _Stop(Exception):
@@ -89,9 +85,7 @@ def test_resume_equals_uninterrupted_and_determinism(tmp_path, gan, data, mode):
 
 def test_teacher_is_not_trained(gan, data):
     before = {k: v.clone() for k, v in gan.discriminator.state_dict().items()}
-    distill(
-        gan, DistillConfig(hidden=(8,), adversarial_epochs=1, batch_size=16), mode="adversarial", data=data
-    )
+    distill(gan, DistillConfig(hidden=(8,), adversarial_epochs=1, batch_size=16), mode="adversarial", data=data)
     distill(gan, DistillConfig(hidden=(8,), steps=3, batch_size=8, cache_size=32, checkpoint_every=3), seed=0)
     after = gan.discriminator.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)

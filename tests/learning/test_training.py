@@ -83,9 +83,7 @@ def test_check_resume_refuses_other_settings():
     with pytest.raises(StoreError, match="other settings"):
         check_resume({**ok, "seed": 2}, kind="controller", config=ControllerConfig(), seed=1, where=None)
     with pytest.raises(StoreError, match="is for 'gan'"):
-        check_resume(
-            {**ok, "kind": "gan", "seed": 1}, kind="controller", config=ControllerConfig(), seed=1, where=None
-        )
+        check_resume({**ok, "kind": "gan", "seed": 1}, kind="controller", config=ControllerConfig(), seed=1, where=None)
 
 
 def test_mlp_is_orthogonal_and_exports_exactly():

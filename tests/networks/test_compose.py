@@ -79,13 +79,9 @@ def test_mismatches_name_both_networks_and_sizes(rng):
 
 
 def test_published_composition_reproduces_full_mlp_supervised(rng):
-    generator = load_nnet(
-        published("supervised_mlp.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE
-    )
+    generator = load_nnet(published("supervised_mlp.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     controller = load_nnet(published("TinyTaxiNet.nnet"), normalization="ignore")
-    full = load_nnet(
-        published("full_mlp_supervised.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE
-    )
+    full = load_nnet(published("full_mlp_supervised.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     net = compose(generator, controller, image_scale=0.5, image_shift=0.5)
     assert net.layer_sizes == full.layer_sizes
     n = 10_000

@@ -75,9 +75,7 @@ def test_missing_file(tmp_path):
 
 
 def test_published_files_read_with_paper_convention():
-    full = load_nnet(
-        published("full_mlp_supervised.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE
-    )
+    full = load_nnet(published("full_mlp_supervised.nnet"), normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     assert full.layer_sizes == (4, 256, 256, 256, 256, 16, 8, 8, 2)
     # The adversarial file's ranges line lacks the output entry: applying its header must be refused.
     with pytest.raises(InputError, match="ranges: 4 values, expected 5"):

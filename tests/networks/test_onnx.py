@@ -171,9 +171,7 @@ def test_gemm_variants_matmul_and_inner_affine_ops(rng, tmp_path):
         _node("Add", ["g3", "b3"], "g3b"),
         _node("Mul", ["g3b", "ten"], "y"),
     ]
-    inits = dict(
-        w1=w1, b1=b1, w2=w2, b2=b2, w3=w3, b3=b3, m=m, two=np.array(2.0), s=s, ten=np.array([10.0, 0.1])
-    )
+    inits = dict(w1=w1, b1=b1, w2=w2, b2=b2, w3=w3, b3=b3, m=m, two=np.array(2.0), s=s, ten=np.array([10.0, 0.1]))
     inits["shape"] = np.array([-1, 3], dtype=np.int64)
     inits["d"] = d
     path = _save(_model(nodes, inits, ["N", 2, 2], ["N", 2]), tmp_path / "g.onnx")
@@ -183,9 +181,7 @@ def test_gemm_variants_matmul_and_inner_affine_ops(rng, tmp_path):
     np.testing.assert_array_equal(net.output_scale, [10.0, 0.1])
     np.testing.assert_array_equal(net.output_offset, np.zeros(2))  # the MatMul's Add is its bias
     x = rng.normal(size=(60, 2, 2))
-    np.testing.assert_allclose(
-        net.evaluate(x.reshape(60, 4)), _run(path, x, np.float64).reshape(60, 2), atol=1e-12
-    )
+    np.testing.assert_allclose(net.evaluate(x.reshape(60, 4)), _run(path, x, np.float64).reshape(60, 2), atol=1e-12)
 
 
 def test_clip_at_input_becomes_domain_and_trailing_relu_gets_identity_layer(rng, tmp_path):
@@ -195,9 +191,7 @@ def test_clip_at_input_becomes_domain_and_trailing_relu_gets_identity_layer(rng,
         _node("Gemm", ["c", "w"], "g", transB=1),
         _node("Relu", ["g"], "y"),
     ]
-    path = _save(
-        _model(nodes, dict(w=w, lo=np.array(0.0), hi=np.array(1.0)), ["N", 3], ["N", 2]), tmp_path / "c.onnx"
-    )
+    path = _save(_model(nodes, dict(w=w, lo=np.array(0.0), hi=np.array(1.0)), ["N", 3], ["N", 2]), tmp_path / "c.onnx")
     net = load_onnx(path)
     np.testing.assert_array_equal(net.domain[0], np.zeros(3))
     np.testing.assert_array_equal(net.domain[1], np.ones(3))
@@ -250,9 +244,7 @@ def _simple(extra_nodes=(), extra_inits=None, *, w=None, first_input="x", in_sha
             "constant of shape \\(4,\\) does not fit",
         ),
         (
-            _simple(
-                [_node("Reshape", ["x", "s"], "a", name="rs")], {"s": np.array([3, -1])}, first_input="a"
-            ),
+            _simple([_node("Reshape", ["x", "s"], "a", name="rs")], {"s": np.array([3, -1])}, first_input="a"),
             "must keep the batch dimension",
         ),
     ],
@@ -290,9 +282,7 @@ def test_refuses_clip_inside_the_network(tmp_path):
         _node("Clip", ["g", "lo", "hi"], "y", name="inner_clip"),
     ]
     model = _model(nodes, dict(w=np.ones((2, 3)), lo=np.array(0.0), hi=np.array(1.0)), ["N", 3], ["N", 2])
-    with pytest.raises(
-        InputError, match="'inner_clip' \\(Clip\\): Clip, Max and Min are supported only at the input"
-    ):
+    with pytest.raises(InputError, match="'inner_clip' \\(Clip\\): Clip, Max and Min are supported only at the input"):
         load_onnx(_save(model, tmp_path / "clip.onnx"))
 
 
@@ -335,9 +325,7 @@ def test_nnet_no_domain_sentinel_exports_to_float32(rng, tmp_path):
     back = load_onnx(tmp_path / "f32.onnx")
     np.testing.assert_array_equal(back.domain[0], [-np.inf, -1.0, -np.inf])
     x = rng.normal(0, 3, size=(100, 3))
-    np.testing.assert_allclose(
-        _run(tmp_path / "f32.onnx", x, np.float32), back.evaluate(x, np.float32), atol=1e-6
-    )
+    np.testing.assert_allclose(_run(tmp_path / "f32.onnx", x, np.float32), back.evaluate(x, np.float32), atol=1e-6)
     np.testing.assert_allclose(back.evaluate(x), net.evaluate(x), rtol=0, atol=1e-6)
     save_onnx(random_network(rng, [3, 2]).with_domain([-np.inf] * 3, [np.inf] * 3), tmp_path / "none.onnx")
     assert load_onnx(tmp_path / "none.onnx").domain is None

@@ -106,9 +106,7 @@ def test_save_and_load_pt(rng, tmp_path):
 
 def test_load_pt_refuses_unsafe_or_foreign_content(tmp_path):
     torch.save(nn.Sequential(nn.Conv2d(1, 1, 3)), tmp_path / "conv.pt")
-    with pytest.raises(
-        InputError, match=r"conv.pt: holds torch.nn.modules.conv.Conv2d, which verigan does not load"
-    ):
+    with pytest.raises(InputError, match=r"conv.pt: holds torch.nn.modules.conv.Conv2d, which verigan does not load"):
         load_pt(tmp_path / "conv.pt")
     torch.save(nn.Sequential(nn.Linear(2, 2)).state_dict(), tmp_path / "state.pt")
     with pytest.raises(InputError, match="state.pt: holds a dict"):
@@ -140,9 +138,7 @@ def test_torch_stays_in_networks_torch():
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
             names += [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
-            assert not any(n == "torch" or n.startswith("torch.") for n in names), (
-                f"{path.name} imports torch"
-            )
+            assert not any(n == "torch" or n.startswith("torch.") for n in names), f"{path.name} imports torch"
     code = "import sys, verigan.networks; print('torch' in sys.modules, 'onnx' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]

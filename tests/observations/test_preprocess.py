@@ -13,9 +13,7 @@ from verigan.observations import preprocess as pp
 def test_blocks_brightest_sixteen_mean_shift_and_clip():
     image = np.zeros((1, 128, 256))
     image[0, :16, :16].flat[:16] = 1.0  # block (0, 0): exactly 16 bright pixels → mean 1
-    image[0, :16, 16:32] = (
-        np.arange(256).reshape(16, 16) / 255
-    )  # block (0, 1): brightest 240..255 → 247.5/255
+    image[0, :16, 16:32] = np.arange(256).reshape(16, 16) / 255  # block (0, 1): brightest 240..255 → 247.5/255
     image[0, 16:32, 0:16] = 0.25  # block (1, 0): uniform → 0.25
     out = pp.blocks_to_observation(image)
     assert out.shape == (1, 8, 16) and out.dtype == np.float32
@@ -62,9 +60,7 @@ def test_screenshot_sizes_share_the_capture(rng):
     small = rng.integers(0, 256, (240, 430, 3), dtype=np.uint8)
     assert pp.capture_from_screenshot(small).shape == (200, 360)
     large = np.repeat(np.repeat(small, 4, axis=0), 4, axis=1)
-    diff = np.abs(
-        pp.capture_from_screenshot(large).astype(int) - pp.capture_from_screenshot(small).astype(int)
-    )
+    diff = np.abs(pp.capture_from_screenshot(large).astype(int) - pp.capture_from_screenshot(small).astype(int))
     assert diff.mean() < 30  # same scene, different sampling of a noise image: close, not equal
     capture = rng.integers(0, 256, (200, 360, 3), dtype=np.uint8)
     np.testing.assert_array_equal(

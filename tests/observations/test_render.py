@@ -68,9 +68,7 @@ def _paint_column(capture: np.ndarray, row: int) -> float:
 
 
 def test_centreline_moves_right_as_the_nose_turns_left():
-    params = plain(
-        dash_length=30.48, dash_period=30.48, edge_line_width=0.0, center_width=1.5, cam_lateral=0.0
-    )
+    params = plain(dash_length=30.48, dash_period=30.48, edge_line_width=0.0, center_width=1.5, cam_lateral=0.0)
     states = np.array([[0.0, -8.0, 400.0], [0.0, 0.0, 400.0], [0.0, 8.0, 400.0]])
     captures = render.render_capture(states, seed=0, params=params)
     columns = [_paint_column(c, 30) for c in captures]
@@ -80,9 +78,7 @@ def test_centreline_moves_right_as_the_nose_turns_left():
 
 def test_right_edge_line_moves_right_as_the_aircraft_moves_left():
     params = plain(center_width=0.0, edge_line_width=1.0)
-    states = np.array(
-        [[-4.0, 0.0, 400.0], [0.0, 0.0, 400.0], [4.0, 0.0, 400.0]]
-    )  # p > 0: left of the centreline
+    states = np.array([[-4.0, 0.0, 400.0], [0.0, 0.0, 400.0], [4.0, 0.0, 400.0]])  # p > 0: left of the centreline
     captures = render.render_capture(states, seed=0, params=params)
     # the right edge line in a row where it is in view
     columns = [_paint_column(c[:, 180:], 40) + 180 for c in captures]

@@ -63,10 +63,7 @@ def test_matches_the_papers_forward_reach(rng):
     g = grid(p=(-12, 12, 32), theta=(-32, 32, 32))
     root, leaves = ref.build([-12.0, -32.0], [12.0, 32.0], [0.75, 2.0])
     leaf_cell = np.array(
-        [
-            np.searchsorted(g.p_edges, lf.lower[0]) * 32 + np.searchsorted(g.theta_edges, lf.lower[1])
-            for lf in leaves
-        ]
+        [np.searchsorted(g.p_edges, lf.lower[0]) * 32 + np.searchsorted(g.theta_edges, lf.lower[1]) for lf in leaves]
     )
     inverse = np.argsort(leaf_cell)
     for widen in (0.3, 2.0):

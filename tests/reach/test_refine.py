@@ -101,8 +101,7 @@ def test_refined_p1_matches_the_papers_kd_tree():
         else:
             stack += [node.left, node.right]
     key = {
-        (tuple(lo), tuple(hi)): c
-        for c, (lo, hi) in enumerate(zip(rt.partition.lower, rt.partition.upper, strict=True))
+        (tuple(lo), tuple(hi)): c for c, (lo, hi) in enumerate(zip(rt.partition.lower, rt.partition.upper, strict=True))
     }
     cell = np.array([key[(tuple(lf.lower), tuple(lf.upper))] for lf in leaves])
     assert len(leaves) == rt.partition.n_cells
@@ -136,9 +135,7 @@ def test_selection_order_and_bounds_intersection():
     step = refine.refine_round(table, safe, net, control_bounds_fn=loose, max_cells=2)
     _, parent, new = refine.split_cells(table.partition, step.split)
     sub = new & (parent == j)
-    assert (step.table.phi_min[sub] == table.phi_min[j]).all() and (
-        step.table.phi_max[sub] == table.phi_max[j]
-    ).all()
+    assert (step.table.phi_min[sub] == table.phi_min[j]).all() and (step.table.phi_max[sub] == table.phi_max[j]).all()
 
     def wrong(network, lower, upper, **kw):
         n = lower.shape[0]

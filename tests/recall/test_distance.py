@@ -58,9 +58,7 @@ def test_converged_flag_is_honest(rng):
         d = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, max_splits=splits)
         np.testing.assert_array_equal(d.converged, d.upper - d.lower <= d.tol)
         assert np.all(d.splits <= splits)
-    rough = certified_distance(
-        g, images, states, latent_lower=LOW, latent_upper=HIGH, max_splits=0, initial_grid=1
-    )
+    rough = certified_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, max_splits=0, initial_grid=1)
     assert not rough.converged.all()
 
 
@@ -122,14 +120,10 @@ def test_sampled_distance_grid_and_random(rng):
     g, images, states = _problem(rng, n_images=5)
     grid = sampled_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, samples=100)
     assert grid.samples == 100
-    again = sampled_distance(
-        g, images, states, latent_lower=LOW, latent_upper=HIGH, samples=100, chunk_rows=7
-    )
+    again = sampled_distance(g, images, states, latent_lower=LOW, latent_upper=HIGH, samples=100, chunk_rows=7)
     np.testing.assert_allclose(grid.distance, again.distance)
     one_by_one = [
-        sampled_distance(
-            g, images[i : i + 1], states[i : i + 1], latent_lower=LOW, latent_upper=HIGH, samples=100
-        )
+        sampled_distance(g, images[i : i + 1], states[i : i + 1], latent_lower=LOW, latent_upper=HIGH, samples=100)
         for i in range(5)
     ]
     np.testing.assert_allclose(grid.distance, [s.distance[0] for s in one_by_one])

@@ -44,8 +44,5 @@ def test_simulate_errors(tmp_path, rng, capsys):
     assert "128 -> 2" in capsys.readouterr().err
     assert main(["simulate", "--controller", str(c), "--generator", str(c), "--out", out]) == 2
     assert "(z1, z2, p, θ)" in capsys.readouterr().err
-    assert (
-        main(["simulate", "--controller", str(c), "--generator", str(g), "--out", str(tmp_path / "o.csv")])
-        == 2
-    )
+    assert main(["simulate", "--controller", str(c), "--generator", str(g), "--out", str(tmp_path / "o.csv")]) == 2
     assert "npz" in capsys.readouterr().err

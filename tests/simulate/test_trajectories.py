@@ -63,15 +63,11 @@ def test_true_state_controller_follows_the_analytical_loop():
 
 def test_zero_steering_is_a_straight_line():
     controller = Network((np.zeros((2, 128)),), (np.zeros(2),))
-    t = simulate(
-        controller, lambda s, k: np.zeros((len(s), 8, 16)), [1.0, -2.0], theta0=[3.0, -7.0], duration=4
-    )
+    t = simulate(controller, lambda s, k: np.zeros((len(s), 8, 16)), [1.0, -2.0], theta0=[3.0, -7.0], duration=4)
     np.testing.assert_allclose(t.theta, np.broadcast_to([[3.0], [-7.0]], t.theta.shape))
     for i, (p0, th0) in enumerate(((1.0, 3.0), (-2.0, -7.0))):
         np.testing.assert_allclose(t.p[i], p0 + 5.0 * t.time * math.sin(math.radians(th0)), atol=1e-12)
-        np.testing.assert_allclose(
-            t.downtrack[i], 322.0 + 5.0 * t.time * math.cos(math.radians(th0)), atol=1e-9
-        )
+        np.testing.assert_allclose(t.downtrack[i], 322.0 + 5.0 * t.time * math.cos(math.radians(th0)), atol=1e-9)
 
 
 def test_generated_observer_draws_fresh_latents_in_the_box():

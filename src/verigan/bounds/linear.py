@@ -117,9 +117,7 @@ def objective_upper(layers: Layers, lower: Array, upper: Array, c: Array) -> Obj
         np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
     ).sum(axis=1)
     bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
-    return ObjectiveBound(
-        widen(bound, bound)[1], gradient_bound(layers, zp.preactivations, c[:, 0]), lam[:, 0, :]
-    )
+    return ObjectiveBound(widen(bound, bound)[1], gradient_bound(layers, zp.preactivations, c[:, 0]), lam[:, 0, :])
 
 
 @dataclass(frozen=True)

@@ -10,12 +10,8 @@ from verigan.cli.render import progress_bar, read_params
 
 
 @click.command()
-@click.option(
-    "--n", "n", type=click.IntRange(min=1), default=10000, show_default=True, help="Number of states."
-)
-@click.option(
-    "--seed", type=int, default=0, show_default=True, help="Seed of the states and the nuisance variation."
-)
+@click.option("--n", "n", type=click.IntRange(min=1), default=10000, show_default=True, help="Number of states.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the states and the nuisance variation.")
 @click.option(
     "--downtrack",
     nargs=2,
@@ -70,8 +66,6 @@ def cli(n, seed, downtrack, p_range, theta_range, params_path, out):
         theta=tuple(theta_range),
     )
     with progress_bar(n, "rendering") as update:
-        images = render.render(
-            states, seed=np.random.default_rng(render_seed), params=params, progress=update
-        )
+        images = render.render(states, seed=np.random.default_rng(render_seed), params=params, progress=update)
     datasets.write_h5(out, states, images)
     click.echo(f"wrote {out}: X_train {states.shape}, y_train {images.shape}")

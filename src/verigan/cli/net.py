@@ -47,12 +47,8 @@ def _short(v: np.ndarray) -> str:
 
 @cli.command(name="eval")
 @click.argument("file", type=click.Path(path_type=Path))
-@click.option(
-    "--inputs", "inputs", required=True, type=click.Path(path_type=Path), help="(N, n_in) .npy array."
-)
-@click.option(
-    "--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, n_out) .npy."
-)
+@click.option("--inputs", "inputs", required=True, type=click.Path(path_type=Path), help="(N, n_in) .npy array.")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, n_out) .npy.")
 @click.option("--dtype", type=click.Choice(["float64", "float32"]), default="float64", show_default=True)
 @network_conventions
 def eval_(file, inputs, out, dtype, nnet_normalization, input_scale):
@@ -135,9 +131,7 @@ def convert(source, target, dtype, nnet_normalization, input_scale):
     help="Control law: output C1·out1 + C2·out2 of a two-output controller, e.g. -0.74 -0.44 for the "
     "steering angle φ (degrees), as in `verigan reach`. Without it: the controller's outputs.",
 )
-@click.option(
-    "--image-scale", type=float, default=1.0, show_default=True, help="Controller sees scale*G+shift."
-)
+@click.option("--image-scale", type=float, default=1.0, show_default=True, help="Controller sees scale*G+shift.")
 @click.option("--image-shift", type=float, default=0.0, show_default=True, help="(published: 0.5 and 0.5).")
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help=".nnet, .onnx or .pt.")
 @click.option(
@@ -152,8 +146,7 @@ def convert(source, target, dtype, nnet_normalization, input_scale):
     default=None,
     callback=_parse_numbers,
     metavar="S1 ... Sn",
-    help="Divide the generator's physical inputs by these "
-    "(published: 1 1 6.366468343804353 17.248858791583547).",
+    help="Divide the generator's physical inputs by these (published: 1 1 6.366468343804353 17.248858791583547).",
 )
 @click.option(
     "--controller-normalization",
@@ -213,9 +206,7 @@ def _load_part(path: Path, role: str, normalization: str, input_scale):
     from verigan.networks import nnet
 
     if normalization == "apply" and any("Flux" in c for c in nnet.read_header_comments(path)):
-        scale = (
-            " --generator-input-scale 1 1 6.366468343804353 17.248858791583547" if role == "generator" else ""
-        )
+        scale = " --generator-input-scale 1 1 6.366468343804353 17.248858791583547" if role == "generator" else ""
         click.echo(
             f"note: {path} was written by the Flux converter; the paper read such files with "
             f"--{role}-normalization ignore{scale}",

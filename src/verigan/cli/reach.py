@@ -55,9 +55,7 @@ PAPER_COEFFS = (-0.74, -0.44)
     metavar="LO HI",
     help="P2 initial region, heading error θ (degrees).",
 )
-@click.option(
-    "--max-steps", type=click.IntRange(min=0), default=50, show_default=True, help="P2 steps (1 s each)."
-)
+@click.option("--max-steps", type=click.IntRange(min=0), default=50, show_default=True, help="P2 steps (1 s each).")
 @click.option(
     "--grid-exit",
     type=click.Choice(["clamp", "fail"]),
@@ -72,9 +70,7 @@ PAPER_COEFFS = (-0.74, -0.44)
     show_default=True,
     help="Widen successor boxes outward by this much (m, degrees); 0 is the paper's rule.",
 )
-@click.option(
-    "--figures/--no-figures", default=True, show_default=True, help="Write the PNG and PDF figures."
-)
+@click.option("--figures/--no-figures", default=True, show_default=True, help="Write the PNG and PDF figures.")
 @click.option("--refine", type=click.IntRange(min=0), default=0, show_default=True, help="Refinement rounds.")
 @click.option(
     "--network",
@@ -201,8 +197,7 @@ def cli(
         )
     if r2.reached_unknown.any():
         click.echo(
-            "note: the reachable sets reach cells without bounds from step "
-            f"{int(np.argmax(r2.reached_unknown))}"
+            f"note: the reachable sets reach cells without bounds from step {int(np.argmax(r2.reached_unknown))}"
         )
 
     if refine:

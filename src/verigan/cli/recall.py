@@ -137,9 +137,7 @@ def cli(
         nets[key] = net
     for key, net in nets.items():
         start = time.perf_counter()
-        with click.progressbar(
-            length=len(images), label=f"{key}: certified distances", file=sys.stderr
-        ) as bar:
+        with click.progressbar(length=len(images), label=f"{key}: certified distances", file=sys.stderr) as bar:
             done = [0]
 
             def progress(settled, total, bar=bar, done=done):
@@ -158,9 +156,7 @@ def cli(
                 progress=progress,
             )
         timings[key] = time.perf_counter() - start
-        sampled[key] = sampled_distance(
-            net, images, states[:, :2], latent_lower=lo, latent_upper=hi, samples=samples
-        )
+        sampled[key] = sampled_distance(net, images, states[:, :2], latent_lower=lo, latent_upper=hi, samples=samples)
 
     arrays = dict(
         states=states,
@@ -217,12 +213,8 @@ def _figures(out: Path, images, states, results, nets, specs) -> list[Path]:
     for key, res in results.items():
         closest, furthest = extremes(res.upper, k=4)
         pick = np.r_[closest, furthest]
-        generated = (
-            nets[key].evaluate(np.c_[res.z_best[pick], states[pick, :2]]).reshape(-1, *images.shape[1:])
-        )
-        labels = [f"closest {i + 1}" for i in range(len(closest))] + [
-            f"furthest {i + 1}" for i in range(len(furthest))
-        ]
+        generated = nets[key].evaluate(np.c_[res.z_best[pick], states[pick, :2]]).reshape(-1, *images.shape[1:])
+        labels = [f"closest {i + 1}" for i in range(len(closest))] + [f"furthest {i + 1}" for i in range(len(furthest))]
         suffix = "pairs" if key == "generator" else "pairs_compare"
         figs[suffix] = rf.image_pairs(
             images[pick], generated, res.upper[pick], labels, title=f"{names[key]}: closest and furthest"

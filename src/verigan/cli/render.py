@@ -50,9 +50,7 @@ def progress_bar(total: int, label: str):
     type=click.Path(path_type=Path),
     help="CSV with header columns p,theta,downtrack (m, degrees, m).",
 )
-@click.option(
-    "--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, 8, 16) .npy."
-)
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, 8, 16) .npy.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the nuisance variation.")
 @click.option(
     "--params",

@@ -64,9 +64,7 @@ def load_controller(spec: str, normalization: str):
     metavar="LO HI",
     help="Starting crosstrack errors, evenly spaced (m).",
 )
-@click.option(
-    "--theta0", type=float, default=0.0, show_default=True, help="Starting heading error (degrees)."
-)
+@click.option("--theta0", type=float, default=0.0, show_default=True, help="Starting heading error (degrees).")
 @click.option("--downtrack0", type=float, default=322.0, show_default=True, help="Starting downtrack (m).")
 @click.option(
     "--duration",
@@ -106,9 +104,7 @@ def cli(
         raise InputError(f"--out {out}: expected a .npz path")
     ctrl = load_controller(controller, controller_normalization)
     if ctrl.n_inputs != 128 or ctrl.n_outputs != 2:
-        raise InputError(
-            f"--controller {controller}: maps {ctrl.n_inputs} -> {ctrl.n_outputs}, expected 128 -> 2"
-        )
+        raise InputError(f"--controller {controller}: maps {ctrl.n_inputs} -> {ctrl.n_outputs}, expected 128 -> 2")
     gen = load_generator(generator, nnet_normalization, input_scale, image_scale, image_shift)
     if gen.n_inputs != 4 or gen.n_outputs != ctrl.n_inputs:
         raise InputError(
@@ -120,8 +116,7 @@ def cli(
         "generated": generated_observer(gen, latent_bound=latent_bound, seed=seed),
     }
     runs = {
-        name: simulate(ctrl, observe, p0, theta0, downtrack0, duration=duration)
-        for name, observe in observers.items()
+        name: simulate(ctrl, observe, p0, theta0, downtrack0, duration=duration) for name, observe in observers.items()
     }
     arrays = dict(
         time=runs["rendered"].time,

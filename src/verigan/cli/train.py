@@ -21,13 +21,9 @@ from verigan.learning.profiles import PROFILES
 
 
 def _common(f):
-    f = click.option(
-        "--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="torch threads."
-    )(f)
+    f = click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="torch threads.")(f)
     f = click.option("--resume", is_flag=True, help="Continue from the checkpoint in --out.")(f)
-    f = click.option(
-        "--seed", type=int, default=0, show_default=True, help="Seed of weights, batches, latents."
-    )(f)
+    f = click.option("--seed", type=int, default=0, show_default=True, help="Seed of weights, batches, latents.")(f)
     f = click.option(
         "--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder."
     )(f)
@@ -128,8 +124,7 @@ def gan(profile, data, out, seed, resume, threads):
         n_data=len(training),
         files=[gan_file],
         conventions={
-            "generator": "G(z, s): z in [-1, 1]^2, s = (p m, theta deg), scaled by 1/sigma inside; "
-            "output in [-1, 1]",
+            "generator": "G(z, s): z in [-1, 1]^2, s = (p m, theta deg), scaled by 1/sigma inside; output in [-1, 1]",
             "state_std": list(_state_std()),
         },
         results={"final": result.history[-1] if result.history else {}},
@@ -140,9 +135,7 @@ def gan(profile, data, out, seed, resume, threads):
 @cli.command()
 @_common
 @click.option("--gan", "gan_dir", required=True, type=click.Path(path_type=Path), help="A `train gan` --out.")
-@click.option(
-    "--mode", type=click.Choice(["supervised", "adversarial"]), default="supervised", show_default=True
-)
+@click.option("--mode", type=click.Choice(["supervised", "adversarial"]), default="supervised", show_default=True)
 def distill(profile, data, out, seed, resume, threads, gan_dir, mode):
     """Train the MLP generator (4 -> 256x4 -> 128) from the DCGAN: supervised or adversarial."""
     from verigan.learning import RunDirectory, get_profile, load_gan, read_training_data
@@ -299,9 +292,7 @@ class _Progress:
             self._tasks[stage] = self._progress.add_task(stage, total=total, info="")
         text = "  ".join(f"{k} {v:.4g}" for k, v in info.items())
         if self._lines:
-            click.echo(
-                f"{stage} {done}/{total}  {text}  ({time.perf_counter() - self._start:.0f} s)", err=True
-            )
+            click.echo(f"{stage} {done}/{total}  {text}  ({time.perf_counter() - self._start:.0f} s)", err=True)
         self._progress.update(self._tasks[stage], completed=done, info=text)
 
     def __exit__(self, *exc):

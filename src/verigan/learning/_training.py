@@ -35,9 +35,7 @@ class TrainingData:
 
     def __post_init__(self):
         if self.states.ndim != 2 or self.states.shape[1] < 2:
-            raise InputError(
-                f"states must be (N, 3) rows (p, theta, downtrack), got shape {self.states.shape}"
-            )
+            raise InputError(f"states must be (N, 3) rows (p, theta, downtrack), got shape {self.states.shape}")
         if self.images.shape[1:] != (8, 16) or self.images.shape[0] != self.states.shape[0]:
             raise InputError(
                 f"images must be (N, 8, 16) with N = {self.states.shape[0]} states, got {self.images.shape}"
@@ -57,9 +55,7 @@ def read_training_data(path) -> TrainingData:
 
     states, images = read_h5(path)
     if images.size and (images.min() < -1e-6 or images.max() > 1 + 1e-6):
-        raise InputError(
-            f"{path}: y_train values span [{images.min():g}, {images.max():g}], expected images in [0, 1]"
-        )
+        raise InputError(f"{path}: y_train values span [{images.min():g}, {images.max():g}], expected images in [0, 1]")
     return TrainingData(states, images)
 
 

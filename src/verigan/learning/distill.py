@@ -93,9 +93,7 @@ def teacher_cache(gan: GanResult, n: int, generator: torch.Generator, *, chunk: 
     g = gan.generator
     g.eval()
     with torch.no_grad():
-        images = torch.cat(
-            [g(z[i : i + chunk], s[i : i + chunk]).reshape(-1, 128) for i in range(0, n, chunk)]
-        )
+        images = torch.cat([g(z[i : i + chunk], s[i : i + chunk]).reshape(-1, 128) for i in range(0, n, chunk)])
     return z, s, images
 
 

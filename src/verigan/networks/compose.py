@@ -100,9 +100,7 @@ def _diag_affine(scale, shift, n: int, what: str) -> tuple[Array, Array]:
         s = np.broadcast_to(np.asarray(scale, dtype=np.float64), (n,)).copy()
         c = np.broadcast_to(np.asarray(shift, dtype=np.float64), (n,)).copy()
     except ValueError:
-        raise InputError(
-            f"image_scale and image_shift must be scalars or have {n} entries ({what})"
-        ) from None
+        raise InputError(f"image_scale and image_shift must be scalars or have {n} entries ({what})") from None
     if not (np.isfinite(s).all() and np.isfinite(c).all()):
         raise InputError("image_scale and image_shift must be finite")
     return s, c
@@ -143,9 +141,7 @@ def compose(
     """
     g_name, c_name = names
     if generator.n_outputs != controller.n_inputs:
-        raise InputError(
-            f"{g_name} has {generator.n_outputs} outputs, but {c_name} takes {controller.n_inputs} inputs"
-        )
+        raise InputError(f"{g_name} has {generator.n_outputs} outputs, but {c_name} takes {controller.n_inputs} inputs")
     n = generator.n_outputs
     scale, shift = _diag_affine(image_scale, image_shift, n, f"{g_name} has {n} outputs")
     # The generator's last layer, followed by its output transform and the image transform: x = W h + b.

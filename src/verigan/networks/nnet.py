@@ -196,9 +196,7 @@ def save_nnet(network: Network, path, *, comment: str = "written by verigan") ->
     transforms cannot be written that way are fused first (same function, different weights).
     """
     net = network
-    uniform_out = np.all(net.output_offset == net.output_offset[0]) and np.all(
-        net.output_scale == net.output_scale[0]
-    )
+    uniform_out = np.all(net.output_offset == net.output_offset[0]) and np.all(net.output_scale == net.output_scale[0])
     if not uniform_out:
         net = net.fused() if net.domain is None else net.fused().with_domain(*net.domain)
     n_in = net.n_inputs

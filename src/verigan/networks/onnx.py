@@ -97,9 +97,7 @@ class _Reader:
 
         graph = self.graph
         for init in graph.initializer:
-            self.constants[init.name] = self._to_array(
-                numpy_helper.to_array(init), f"initializer {init.name!r}"
-            )
+            self.constants[init.name] = self._to_array(numpy_helper.to_array(init), f"initializer {init.name!r}")
         for init in graph.sparse_initializer:
             raise self.error(f"sparse initializer {init.values.name!r} is not supported")
         inputs = [i for i in graph.input if i.name not in self.constants]
@@ -152,15 +150,11 @@ class _Reader:
             shape = self._node(node, where, current, shape, batch, items)
             current = node.output[0]
         if graph.output[0].name != current:
-            raise self.error(
-                f"the output {graph.output[0].name!r} is not the end of the chain of ops ({current!r})"
-            )
+            raise self.error(f"the output {graph.output[0].name!r} is not the end of the chain of ops ({current!r})")
         n_out = math.prod(shape)
         declared = self._declared_features(graph.output[0])
         if declared is not None and math.prod(declared) != n_out:
-            raise self.error(
-                f"output {graph.output[0].name!r} is declared {declared}, the layers give {n_out}"
-            )
+            raise self.error(f"output {graph.output[0].name!r} is declared {declared}, the layers give {n_out}")
         return items, n_in, n_out
 
     def _to_array(self, value: np.ndarray, what: str) -> np.ndarray:
@@ -237,9 +231,7 @@ class _Reader:
         except ValueError:
             fits = False
         if not fits:
-            raise self.error(
-                f"{where}: constant of shape {value.shape} does not fit data of shape (N, {shape})"
-            )
+            raise self.error(f"{where}: constant of shape {value.shape} does not fit data of shape (N, {shape})")
         return np.broadcast_to(value, (1, *shape)).reshape(n).copy()
 
     def _finite(self, value, where: str, *, allow_inf: bool = False) -> Array:
@@ -261,9 +253,7 @@ class _Reader:
             if axis < 0:
                 axis += len(shape) + 1
             if axis != 1:
-                raise self.error(
-                    f"{where}: Flatten with axis {attrs.get('axis')} would mix the batch dimension"
-                )
+                raise self.error(f"{where}: Flatten with axis {attrs.get('axis')} would mix the batch dimension")
             return (n,)
         if op == "Reshape":
             return self._reshape(node, where, current, shape, batch, attrs)
@@ -298,9 +288,7 @@ class _Reader:
             weight = float(attrs.get("alpha", 1.0)) * self._finite(weight, where)
             c = self._operand(node, 2, where, optional=True)
             m = weight.shape[0]
-            bias = (
-                np.zeros(m) if c is None else float(attrs.get("beta", 1.0)) * self._vector(c, m, (m,), where)
-            )
+            bias = np.zeros(m) if c is None else float(attrs.get("beta", 1.0)) * self._vector(c, m, (m,), where)
             items.append(_Linear(weight, bias))
             return (m,)
         if op == "MatMul":
@@ -311,9 +299,7 @@ class _Reader:
             b = self._operand(node, 1, where)
             if b.ndim != 2 or b.shape[0] != n:
                 raise self.error(f"{where}: weight has shape {b.shape}, but the data has {n} features")
-            items.append(
-                _Linear(np.asarray(b.T, dtype=np.float64), np.zeros(b.shape[1]), bias_free_matmul=True)
-            )
+            items.append(_Linear(np.asarray(b.T, dtype=np.float64), np.zeros(b.shape[1]), bias_free_matmul=True))
             return (b.shape[1],)
         raise self.error(f"unsupported op {op} ({where})")
 
@@ -365,9 +351,7 @@ class _Reader:
                 upper = self._vector(hi, n, shape, where, bounds=True)
         else:
             if len(node.input) != 2:
-                raise self.error(
-                    f"{where}: {node.op_type} of {len(node.input)} inputs; expected data and a constant"
-                )
+                raise self.error(f"{where}: {node.op_type} of {len(node.input)} inputs; expected data and a constant")
             i = list(node.input).index(current)
             value = self._vector(self._operand(node, 1 - i, where), n, shape, where, bounds=True)
             if node.op_type == "Max":
@@ -423,9 +407,7 @@ def _to_network(items: list, n_in: int, n_out: int, error) -> Network:
         raise error("the input bounds (Clip/Max/Min) are empty in some input")
     for item in items:
         if isinstance(item, _Bounds):
-            raise error(
-                f"{item.where}: Clip, Max and Min are supported only at the input (they become the domain)"
-            )
+            raise error(f"{item.where}: Clip, Max and Min are supported only at the input (they become the domain)")
     linear = [k for k, item in enumerate(items) if isinstance(item, _Linear)]
     if not linear:
         raise error("no Gemm or MatMul layer: nothing to read as a network")
@@ -433,12 +415,7 @@ def _to_network(items: list, n_in: int, n_out: int, error) -> Network:
     k = 0
     while k < len(items) - 1:
         item, nxt = items[k], items[k + 1]
-        if (
-            isinstance(item, _Linear)
-            and item.bias_free_matmul
-            and isinstance(nxt, _Elementwise)
-            and nxt.op == "Add"
-        ):
+        if isinstance(item, _Linear) and item.bias_free_matmul and isinstance(nxt, _Elementwise) and nxt.op == "Add":
             items[k] = _Linear(item.weight, item.bias + nxt.constant)
             del items[k + 1]
         k += 1
@@ -599,9 +576,7 @@ def save_onnx(network: Network, path, *, dtype: str = "float32") -> None:
         current = out
 
     lo, hi = (None, None) if network.domain is None else network.domain
-    if (
-        lo is not None and dtype == "float32"
-    ):  # no finite float32 lies beyond these: clipping there is the identity
+    if lo is not None and dtype == "float32":  # no finite float32 lies beyond these: clipping there is the identity
         big = float(np.finfo(np.float32).max)
         lo, hi = np.where(lo < -big, -np.inf, lo), np.where(hi > big, np.inf, hi)
     if lo is not None and np.isfinite(np.concatenate([lo, hi])).any():

@@ -99,9 +99,7 @@ def from_torch(module, *, source=None) -> Network:
 
     where = f"{source}: " if source is not None else ""
     if not isinstance(module, nn.Sequential):
-        raise InputError(
-            f"{where}expected a torch.nn.Sequential of Linear and ReLU, got {type(module).__name__}"
-        )
+        raise InputError(f"{where}expected a torch.nn.Sequential of Linear and ReLU, got {type(module).__name__}")
     weights, biases = [], []
     relu_pending, fuse_next = False, False
     for name, layer in _flat_modules(module, ""):
@@ -109,15 +107,11 @@ def from_torch(module, *, source=None) -> Network:
             continue
         if isinstance(layer, nn.Flatten):
             if weights or layer.start_dim not in (1, -1) or layer.end_dim != -1:
-                raise InputError(
-                    f"{where}layer {name} (Flatten): only Flatten(start_dim=1) at the start is supported"
-                )
+                raise InputError(f"{where}layer {name} (Flatten): only Flatten(start_dim=1) at the start is supported")
             continue
         if isinstance(layer, nn.ReLU):
             if not weights:
-                raise InputError(
-                    f"{where}layer {name} (ReLU): a ReLU before the first Linear is not supported"
-                )
+                raise InputError(f"{where}layer {name} (ReLU): a ReLU before the first Linear is not supported")
             relu_pending = True
             continue
         if not isinstance(layer, nn.Linear):
@@ -133,8 +127,7 @@ def from_torch(module, *, source=None) -> Network:
         )
         if weights and w.shape[1] != weights[-1].shape[0]:
             raise InputError(
-                f"{where}layer {name} (Linear) takes {w.shape[1]} inputs, the layer before gives "
-                f"{weights[-1].shape[0]}"
+                f"{where}layer {name} (Linear) takes {w.shape[1]} inputs, the layer before gives {weights[-1].shape[0]}"
             )
         if not (np.isfinite(w).all() and np.isfinite(b).all()):
             raise InputError(f"{where}layer {name} (Linear): weights or biases are NaN or infinite")

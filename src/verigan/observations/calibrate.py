@@ -121,13 +121,7 @@ def geometry_error(params: render.RendererParams, states: np.ndarray, masks: np.
             gx = -du * s + dv * c
             gy = du * c + dv * s
             r, col, front = render.project(params, gx, gy)
-            inside = (
-                front
-                & (r >= VIEW_ROWS[0])
-                & (r < VIEW_ROWS[1])
-                & (col >= VIEW_COLS[0])
-                & (col < VIEW_COLS[1])
-            )
+            inside = front & (r >= VIEW_ROWS[0]) & (r < VIEW_ROWS[1]) & (col >= VIEW_COLS[0]) & (col < VIEW_COLS[1])
             if inside.any():
                 value = map_coordinates(dist, [r[inside] - 0.5, col[inside] - 0.5], order=1, mode="nearest")
                 reverse.append(np.minimum(value, CAP_PIXELS))
@@ -216,14 +210,10 @@ def split_by_run(folder: Path) -> np.ndarray:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "folder", type=Path, help="X-Plane folder with labels.csv (../shared/xplane/smaller_ims)"
-    )
+    parser.add_argument("folder", type=Path, help="X-Plane folder with labels.csv (../shared/xplane/smaller_ims)")
     parser.add_argument("--out", type=Path, required=True, help="where to write the fitted parameters (JSON)")
     parser.add_argument("--start", type=Path, default=None, help="start from these parameters (JSON)")
-    parser.add_argument(
-        "--skip-geometry", action="store_true", help="keep the start's camera and runway width"
-    )
+    parser.add_argument("--skip-geometry", action="store_true", help="keep the start's camera and runway width")
     parser.add_argument("--maxiter", type=int, default=600)
     args = parser.parse_args(argv)
 
@@ -242,8 +232,7 @@ def main(argv=None) -> None:
     print(f"appearance start: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f}")
     params = fit_appearance(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
     print(
-        f"appearance: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f} "
-        f"({time.time() - t0:.0f} s)"
+        f"appearance: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f} ({time.time() - t0:.0f} s)"
     )
     for name, rows in (("fit (run 1)", fit_rows), ("held out (run 2)", ~fit_rows)):
         report = evaluate(params, states[rows], images[rows])

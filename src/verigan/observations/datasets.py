@@ -122,9 +122,7 @@ def read_h5(path) -> tuple[np.ndarray, np.ndarray]:
         arrays = {}
         for name in ("X_train", "y_train"):
             if name not in handle or not isinstance(handle[name], h5py.Dataset):
-                raise InputError(
-                    f"{path}: no dataset {name!r} (found: {', '.join(sorted(handle)) or 'none'})"
-                )
+                raise InputError(f"{path}: no dataset {name!r} (found: {', '.join(sorted(handle)) or 'none'})")
             data = handle[name]
             if not np.issubdtype(data.dtype, np.number):
                 raise InputError(f"{path}: dataset {name!r} has dtype {data.dtype}, expected numbers")
@@ -196,9 +194,7 @@ def read_states_csv(path) -> np.ndarray:
     """Read a CSV with header columns ``p,theta,downtrack`` (m, deg, m; others ignored) → float64 (N, 3)."""
     path = Path(path)
     rows = _read_csv_rows(path, list(STATE_COLUMNS))
-    states = np.array(
-        [[_number(path, line, row, k) for k in STATE_COLUMNS] for line, row in rows], dtype=np.float64
-    )
+    states = np.array([[_number(path, line, row, k) for k in STATE_COLUMNS] for line, row in rows], dtype=np.float64)
     return states.reshape(-1, 3)
 
 
@@ -213,9 +209,7 @@ def _read_csv_rows(path: Path, required: list[str]) -> list[tuple[int, dict]]:
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in required if c not in header]
     if missing:
-        raise InputError(
-            f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(header) or 'empty'})"
-        )
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)} (header: {', '.join(header) or 'empty'})")
     reader.fieldnames = header
     return [(i, row) for i, row in enumerate(reader, start=2)]
 

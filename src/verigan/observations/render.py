@@ -132,9 +132,7 @@ class RendererParams:
                         f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]"
                     ) from None
                 if any(len(bar) != 4 for bar in clean[name]):
-                    raise InputError(
-                        f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]"
-                    )
+                    raise InputError(f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]")
             elif isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
                 raise InputError(f"{source}: parameter {name} = {value!r} is not a finite number")
             else:
@@ -239,9 +237,7 @@ def project(params: RendererParams, x: np.ndarray, y: np.ndarray):
     cap_w, cap_h = pp.CAPTURE_SIZE
     top = height * pp.ROW_CUT_FRACTION
     focal = (width / 2) / np.tan(np.radians(params.hfov) / 2)
-    world = np.stack(
-        [x - params.cam_forward, y - params.cam_lateral, np.full_like(x, params.cam_height)], axis=-1
-    )
+    world = np.stack([x - params.cam_forward, y - params.cam_lateral, np.full_like(x, params.cam_height)], axis=-1)
     cam = world @ _camera_rotation(params)  # rows of R^T applied: aircraft → camera (forward, right, down)
     front = cam[..., 0] > 1e-3
     depth = np.where(front, cam[..., 0], 1.0)
@@ -299,9 +295,7 @@ def _lateral(params: RendererParams) -> _Lateral:
         centres = params.tyre_offset + rng.normal(0.0, params.tyre_spread, k)
         widths = rng.uniform(params.tyre_width_min, params.tyre_width_max, k)
         amps = rng.uniform(0.2, 1.0, k)
-        prof = (amps[:, None] * np.exp(-0.5 * ((u[None, :] - centres[:, None]) / widths[:, None]) ** 2)).sum(
-            0
-        )
+        prof = (amps[:, None] * np.exp(-0.5 * ((u[None, :] - centres[:, None]) / widths[:, None]) ** 2)).sum(0)
         streaks.append(np.where(on_runway, 1.0 - np.exp(-prof), 0.0))  # saturates at 1 (fully dark)
     table = np.stack([surface, centre, streaks[0], streaks[1] - streaks[0]], axis=-1).astype(np.float32)
     return _Lateral(float(u[0]), np.ascontiguousarray(table))

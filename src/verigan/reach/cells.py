@@ -199,8 +199,7 @@ def load_bounds(path) -> BoundsFile:
         if not (np.diff(e) > 0).all():
             k = int(np.argmin(np.diff(e) > 0))
             raise StoreError(
-                f"{path}: {key} is not strictly increasing "
-                f"(edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})"
+                f"{path}: {key} is not strictly increasing (edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})"
             )
         edges[key] = e
     grid = Grid(edges["p_edges"], edges["theta_edges"])
@@ -211,8 +210,7 @@ def load_bounds(path) -> BoundsFile:
         a = arrays[key]
         if a.shape != grid.shape:
             raise StoreError(
-                f"{path}: {key} has shape {a.shape}, "
-                f"expected {grid.shape} (n_p, n_θ) from p_edges and theta_edges"
+                f"{path}: {key} has shape {a.shape}, expected {grid.shape} (n_p, n_θ) from p_edges and theta_edges"
             )
         if key == "converged":
             if not (a.dtype == np.bool_ or (np.issubdtype(a.dtype, np.integer) and np.isin(a, (0, 1)).all())):
@@ -226,9 +224,7 @@ def load_bounds(path) -> BoundsFile:
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         i_p, i_t = divmod(k, grid.shape[1])
-        raise StoreError(
-            f"{path}: phi_min > phi_max in cell [{i_p}, {i_t}] ({float(lo[k])!r} > {float(hi[k])!r})"
-        )
+        raise StoreError(f"{path}: phi_min > phi_max in cell [{i_p}, {i_t}] ({float(lo[k])!r} > {float(hi[k])!r})")
     n = grid.n_cells
     table = ControlTable(
         Partition.from_grid(grid),

@@ -159,11 +159,7 @@ def sampled_distance(
     for start in range(0, n, per_chunk):
         stop = min(n, start + per_chunk)
         k = stop - start
-        z = (
-            np.broadcast_to(grid, (k, count, n_latent))
-            if rng is None
-            else rng.uniform(lo, hi, (k, count, n_latent))
-        )
+        z = np.broadcast_to(grid, (k, count, n_latent)) if rng is None else rng.uniform(lo, hi, (k, count, n_latent))
         s = np.broadcast_to(states[start:stop, None, :], (k, count, states.shape[1]))
         x = np.concatenate([z, s], axis=-1).reshape(k * count, -1)
         target = np.repeat(images[start:stop], count, axis=0)
@@ -232,9 +228,7 @@ def certified_distance(
     if not (tol > 0 and np.isfinite(tol)):
         raise InputError(f"`tol` must be positive, got {tol!r}")
     if max_splits < 0 or initial_grid < 1 or boxes_per_image < 1 or max_batch < 2:
-        raise InputError(
-            "`max_splits` ≥ 0, `initial_grid` ≥ 1, `boxes_per_image` ≥ 1 and `max_batch` ≥ 2 needed"
-        )
+        raise InputError("`max_splits` ≥ 0, `initial_grid` ≥ 1, `boxes_per_image` ≥ 1 and `max_batch` ≥ 2 needed")
     if not (state_radius >= 0 and np.isfinite(state_radius)):
         raise InputError(f"`state_radius` must be ≥ 0, got {state_radius!r}")
     enclose, project = _default_bounds(generator, linear_bounds, objective_upper, projection)
@@ -248,9 +242,7 @@ def certified_distance(
 
     # Initial sub-boxes: a grid over the latent dimensions.
     edges = np.linspace(0.0, 1.0, initial_grid + 1)
-    cells = np.stack(np.meshgrid(*[np.arange(initial_grid)] * n_lat, indexing="ij"), axis=-1).reshape(
-        -1, n_lat
-    )
+    cells = np.stack(np.meshgrid(*[np.arange(initial_grid)] * n_lat, indexing="ij"), axis=-1).reshape(-1, n_lat)
     width = full_hi - full_lo
     owner = np.repeat(np.arange(n_img), len(cells))
     lo = full_lo[owner].copy()
@@ -361,9 +353,7 @@ def _concretise(a: Array, b: Array, c: Array, r: Array, sign: float) -> Array:
     spread = np.abs(a) @ r[:, :, None]
     spread = spread[..., 0]
     n = a.shape[-1]
-    margin = 2 * (n + 4) * _EPS * (np.abs(a) @ (np.abs(c) + r)[:, :, None])[..., 0] + 2 * (
-        n + 4
-    ) * _EPS * np.abs(b)
+    margin = 2 * (n + 4) * _EPS * (np.abs(a) @ (np.abs(c) + r)[:, :, None])[..., 0] + 2 * (n + 4) * _EPS * np.abs(b)
     return mid + sign * (spread + margin)
 
 
@@ -389,9 +379,7 @@ def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, n_la
     b_u = np.asarray(bounds.b_upper, dtype=np.float64)
     m, n = targets.shape[1], lo.shape[1]
     c = np.clip((lo + hi) / 2, lo, hi)
-    r = np.maximum(np.maximum(hi - c, c - lo), 0.0) * (
-        1 + 4 * _EPS
-    )  # c ± r contains [lo, hi] despite rounding
+    r = np.maximum(np.maximum(hi - c, c - lo), 0.0) * (1 + 4 * _EPS)  # c ± r contains [lo, hi] despite rounding
 
     # Interval box: d_i = max(0, l_i − o_i, o_i − u_i), l and u outward-rounded.
     l_box = _concretise(a_l, b_l, c, r, -1.0)

@@ -23,9 +23,7 @@ NOT_REACHED = "#f7f7f7"
 RUNWAY_HALF_WIDTH = 10.0
 
 
-def safe_map(
-    p_edges: Array, theta_edges: Array, safe: BoolArray, off_runway: BoolArray, *, title=None
-) -> Figure:
+def safe_map(p_edges: Array, theta_edges: Array, safe: BoolArray, off_runway: BoolArray, *, title=None) -> Figure:
     """The P1 map: certified-safe cells, inconclusive cells and off-runway (failure) cells.
 
     Arguments:
@@ -76,9 +74,7 @@ def reachable_sets(
     return fig
 
 
-def refined_safe_map(
-    lower: Array, upper: Array, safe: BoolArray, off_runway: BoolArray, *, title=None
-) -> Figure:
+def refined_safe_map(lower: Array, upper: Array, safe: BoolArray, off_runway: BoolArray, *, title=None) -> Figure:
     """The P1 map on a refined partition: cells of different sizes drawn as rectangles ((C, 2) corners)."""
     fig = Figure(figsize=(6.4, 4.8), layout="constrained")
     ax = fig.add_subplot()

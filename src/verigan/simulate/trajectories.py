@@ -82,9 +82,7 @@ def simulate(
     p, theta, down = p.reshape(-1), theta.reshape(-1), down.reshape(-1)
     substeps = round(control_period / dynamics.DT)
     if substeps < 1 or abs(substeps * dynamics.DT - control_period) > 1e-9:
-        raise InputError(
-            f"`control_period` {control_period} s must be a positive multiple of {dynamics.DT} s"
-        )
+        raise InputError(f"`control_period` {control_period} s must be a positive multiple of {dynamics.DT} s")
     controls = round(duration / control_period)
     if controls < 1 or abs(controls * control_period - duration) > 1e-9:
         raise InputError(f"`duration` {duration} s must be a positive multiple of the control period")
@@ -97,9 +95,7 @@ def simulate(
     for c in range(controls):
         images = np.asarray(observe(np.stack([p, theta, down], axis=1), c), dtype=np.float64).reshape(k, -1)
         if images.shape[1] != controller.n_inputs:
-            raise InputError(
-                f"observations have {images.shape[1]} pixels, the controller takes {controller.n_inputs}"
-            )
+            raise InputError(f"observations have {images.shape[1]} pixels, the controller takes {controller.n_inputs}")
         pred = controller.evaluate(images)
         phi = coeffs[0] * pred[:, 0] + coeffs[1] * pred[:, 1]
         for name, value in (
