@@ -100,3 +100,17 @@ def load_network(path, nnet_normalization="apply", input_scale=None):
     if input_scale is not None:
         net = nnet.scale_inputs(net, input_scale, source=path)
     return net
+
+
+def progress_bar():
+    """The one progress display of the CLI (rich): description, bar, done/total, elapsed, remaining."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        transient=False,
+    )

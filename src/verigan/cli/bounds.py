@@ -11,7 +11,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError, StoreError
-from verigan.cli._options import load_network, network_conventions
+from verigan.cli._options import load_network, network_conventions, progress_bar
 
 BOUNDS_VERSION = 1
 
@@ -230,26 +230,11 @@ def cli(
         err=True,
     )
     if len(todo):
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         lo = np.stack([p_edges[todo[:, 0]], t_edges[todo[:, 1]]], axis=1)
         hi = np.stack([p_edges[todo[:, 0] + 1], t_edges[todo[:, 1] + 1]], axis=1)
         last_save = [time.monotonic()]
         start = time.monotonic()
-        with Progress(
-            "[progress.description]{task.description}",
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            transient=False,
-        ) as bar:
+        with progress_bar() as bar:
             task = bar.add_task("cells", total=len(todo))
 
             def progress(which, part):

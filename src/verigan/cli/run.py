@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from verigan._errors import InputError
+from verigan.cli._options import progress_bar
 
 
 @click.command()
@@ -90,21 +91,12 @@ def cli(
         fields["latent_bound"] = latent_bound
     problem = dataclasses.replace(problem, **fields)
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
-
     click.echo(
         f"verigan run: {problem.name}, grid {problem.grid[0]} x {problem.grid[1]}, tol {settings.tol:g}, "
         f"max {settings.max_splits} splits, {settings.recall_images} recall images -> {out}",
         err=True,
     )
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        transient=False,
-    ) as bar:
+    with progress_bar() as bar:
         tasks = {}
 
         def progress(stage, done, total):
