@@ -81,3 +81,14 @@ def test_published_files_read_with_paper_convention():
     with pytest.raises(InputError, match="ranges: 4 values, expected 5"):
         load_nnet(published("full_mlp_adversarial.nnet"))
     load_nnet(published("full_mlp_adversarial.nnet"), normalization="ignore")
+
+
+def test_unbounded_and_huge_domains_round_trip_and_evaluate_in_float32(rng, tmp_path):
+    base = random_network(rng, [2, 3, 1])
+    for domain in ((np.array([-np.inf, -1.0]), np.array([np.inf, 1.0])), None):
+        net = base if domain is None else base.with_domain(*domain)
+        save_nnet(net, tmp_path / "u.nnet")
+        back = load_nnet(tmp_path / "u.nnet")
+        x = rng.normal(size=(5, 2))
+        np.testing.assert_array_equal(back.evaluate(x), net.evaluate(x))
+        assert back.evaluate(x, dtype=np.float32).dtype == np.float32

@@ -112,7 +112,9 @@ class Network:
         if x.shape[-1:] != (self.n_inputs,):
             raise InputError(f"inputs have {x.shape[-1:] or 'no'} columns, the network takes {self.n_inputs}")
         if self.domain is not None:
-            x = np.clip(x, self.domain[0].astype(dtype), self.domain[1].astype(dtype))
+            big = np.finfo(dtype).max
+            lo, hi = (np.clip(d, -big, big).astype(dtype) for d in self.domain)
+            x = np.clip(x, lo, hi)
         h = (x - self.input_offset.astype(dtype)) / self.input_scale.astype(dtype)
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):

@@ -203,7 +203,8 @@ def save_nnet(network: Network, path, *, comment: str = "written by verigan") ->
     if net.domain is None:
         mins, maxs = [-np.finfo(np.float64).max] * n_in, [np.finfo(np.float64).max] * n_in
     else:
-        mins, maxs = net.domain
+        big = np.finfo(np.float64).max
+        mins, maxs = np.clip(net.domain[0], -big, big), np.clip(net.domain[1], -big, big)
     sizes = net.layer_sizes
     out = [f"// {line}" for line in comment.splitlines()] or ["//"]
     out.append(f"{len(net.weights)},{n_in},{net.n_outputs},{max(sizes)},")
