@@ -101,7 +101,7 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 @click.option("--tol", type=float, default=1e-4, show_default=True, help="Absolute gap (degrees) to converge.")
 @click.option("--max-splits", type=int, default=1000, show_default=True, help="Bisections per bound.")
 @click.option("--branching", type=click.Choice(["sensitivity", "widest"]), default="sensitivity", show_default=True)
-@click.option("--batch-size", type=int, default=2048, show_default=True, help="Sub-boxes per bound call.")
+@click.option("--batch-size", type=int, default=128, show_default=True, help="Sub-boxes per bound call.")
 @click.option(
     "--splits-per-round",
     type=int,

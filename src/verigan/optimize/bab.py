@@ -69,7 +69,7 @@ def maximize(
     tol: float = 1e-4,
     max_splits: int = 1000,
     branching: str = "sensitivity",
-    batch_size: int = 2048,
+    batch_size: int = 128,
     max_active: int = 1024,
     splits_per_round: int | None = 1,
     on_finish: Callable[[OptimizeResult], None] | None = None,
@@ -84,7 +84,9 @@ def maximize(
         max_splits: bisections per problem (the paper's budget: 1000).
         branching: ``"sensitivity"`` (largest smear: gradient bound x width, as ReluVal) or ``"widest"``
             (largest width relative to the problem's box).
-        batch_size: sub-boxes bounded per call.
+        batch_size: sub-boxes bounded per call. Sub-boxes are sorted by size first and a call costs as
+            much as its box with the most unstable neurons, so small calls waste less: 128 measured 1.4x
+            faster than 2048 on the published network (same results).
         max_active: problems in flight at once.
         splits_per_round: sub-boxes each problem bisects per round; ``None`` fills the batch
             (``batch_size // (2 * active problems)``, at least 1). A fixed number makes every problem's

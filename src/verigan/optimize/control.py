@@ -53,7 +53,7 @@ def control_bounds(
     tol: float = 1e-4,
     max_splits: int = 1000,
     branching: str = "sensitivity",
-    batch_size: int = 2048,
+    batch_size: int = 128,
     max_active: int = 1024,
     splits_per_round: int | None = 1,
     progress: Callable[[IntArray, ControlBounds], None] | None = None,

@@ -85,7 +85,7 @@ class Settings:
     tol: float = 0.01
     max_splits: int = 250
     branching: str = "sensitivity"
-    batch_size: int = 2048
+    batch_size: int = 128
     chunk_size: int = 64
     grid_exit: str = "clamp"
     recall_images: int = 500
