@@ -18,7 +18,7 @@ def test_defaults_match_the_embedded_problem(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text('generator = "gen.nnet"\ncontroller = "ctrl.nnet"\n')
     p, e = load_problem(path), embedded_problem()
-    assert p.grid == e.grid == (32, 32)
+    assert p.grid == e.grid == (64, 64)
     assert p.state_lower == (-11.0, -30.0) and p.state_upper == (11.0, 30.0)
     assert p.safe_lower == (-10.0, -math.inf) and p.coeffs == (-0.74, -0.44)
     assert p.settings == Settings()
@@ -31,7 +31,7 @@ def test_defaults_match_the_embedded_problem(tmp_path):
 def test_examples_load():
     taxi = load_problem("examples/taxi.toml")
     assert taxi.generator.embedded and taxi.settings == Settings()
-    assert taxi.grid == (32, 32) and taxi.dynamics == "taxi"
+    assert taxi.grid == (64, 64) and taxi.dynamics == "taxi"
 
 
 def test_published_example_reads_the_full_network():

@@ -59,8 +59,8 @@ def cli(
 ):
     """The whole pipeline with an HTML report: control bounds, P1, P2, recall, simulations.
 
-    Without CONFIG: the embedded taxi problem with verigan's shipped controller and generator on a 32 × 32
-    grid (about 3 minutes on two cores). With CONFIG: a TOML problem of your own (see examples/taxi.toml).
+    Without CONFIG: the embedded taxi problem with verigan's shipped controller and generator on a 64 × 64
+    grid (1–2 minutes on two idle cores). With CONFIG: a TOML problem of your own (see examples/taxi.toml).
     """
     from verigan.pipeline import problem as pb
     from verigan.pipeline.run import run
