@@ -6,9 +6,11 @@ from verigan.bounds.base import Domain as Domain
 from verigan.bounds.base import Layers as Layers
 from verigan.bounds.base import output_bounds as output_bounds
 from verigan.bounds.interval import Interval as Interval
+from verigan.bounds.linear import Enclosure as Enclosure
 from verigan.bounds.linear import Linear as Linear
 from verigan.bounds.linear import LinearBounds as LinearBounds
 from verigan.bounds.linear import ObjectiveBound as ObjectiveBound
+from verigan.bounds.linear import enclose as enclose
 from verigan.bounds.linear import linear_bounds as linear_bounds
 from verigan.bounds.linear import objective_upper as objective_upper
 from verigan.bounds.zonotope import Zonotope as Zonotope

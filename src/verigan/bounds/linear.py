@@ -110,14 +110,35 @@ def objective_upper(layers: Layers, lower: Array, upper: Array, c: Array) -> Obj
         `ObjectiveBound`: the best of the DeepZ, CROWN and interval bounds, widened by the rounding margin;
         ``gradient * width`` is ReluVal's smear, the sensitivity used for branching.
     """
-    zp = propagate_zonotope(layers, lower, upper)
-    c = c[:, None, :]
-    crown, lam = backward(layers, zp.preactivations, lower, upper, c)
-    interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
-        np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
-    ).sum(axis=1)
-    bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
-    return ObjectiveBound(widen(bound, bound)[1], gradient_bound(layers, zp.preactivations, c[:, 0]), lam[:, 0, :])
+    return Enclosure(layers, lower, upper, propagate_zonotope(layers, lower, upper)).objective_upper(c)
+
+
+@dataclass(frozen=True)
+class Enclosure:
+    """One DeepZ pass over a batch of boxes, from which objective bounds and linear bounds are both read.
+
+    Built by `enclose`; `objective_upper` and `linear_bounds` are the one-shot forms.
+    """
+
+    layers: Layers
+    lower: Array
+    upper: Array
+    zonotope: ZonotopePass
+
+    def linear_bounds(self) -> LinearBounds:
+        """`linear_bounds` on this pass's boxes."""
+        return _linear_bounds(self)
+
+    def objective_upper(self, c: Array) -> ObjectiveBound:
+        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes."""
+        layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
+        c = c[:, None, :]
+        crown, lam = backward(layers, zp.preactivations, lower, upper, c)
+        interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
+            np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
+        ).sum(axis=1)
+        bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
+        return ObjectiveBound(widen(bound, bound)[1], gradient_bound(layers, zp.preactivations, c[:, 0]), lam[:, 0, :])
 
 
 @dataclass(frozen=True)
@@ -149,14 +170,24 @@ class LinearBounds:
     b_upper: Array
 
 
+def enclose(network: Network, lower, upper) -> Enclosure:
+    """One DeepZ pass of ``network`` over boxes ``(B, n_in)`` (validated, intersected with its domain)."""
+    lower, upper = check_boxes(network, lower, upper)
+    layers = Layers.of(network)
+    return Enclosure(layers, lower, upper, propagate_zonotope(layers, lower, upper))
+
+
 def linear_bounds(network: Network, lower, upper) -> LinearBounds:
     """Sound affine lower and upper bounds of every output of ``network`` over each input box.
 
     The output zonotope's input generators are exact linear terms in ``x``; its error generators, being
     free, are bounded by their absolute sum. Constants are widened by the rounding margin.
     """
-    lower, upper = check_boxes(network, lower, upper)
-    zp = propagate_zonotope(Layers.of(network), lower, upper)
+    return enclose(network, lower, upper).linear_bounds()
+
+
+def _linear_bounds(enclosure: Enclosure) -> LinearBounds:
+    lower, upper, zp = enclosure.lower, enclosure.upper, enclosure.zonotope
     n = lower.shape[1]
     mid, rad = (lower + upper) / 2, (upper - lower) / 2
     inv = np.where(rad > 0, 1.0 / np.where(rad > 0, rad, 1.0), 0.0)

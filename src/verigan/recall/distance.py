@@ -171,12 +171,19 @@ def sampled_distance(
 
 
 def _default_bounds(generator: Network, linear_bounds, objective_upper, projection: bool):
+    """The enclosure and projection bound functions; by default one DeepZ pass per batch serves both."""
     from verigan import bounds
 
-    enclose = linear_bounds or (lambda lo, hi: bounds.linear_bounds(generator, lo, hi))
+    last: list = []  # the current batch's pass, so that the projection bound reuses the enclosure's
+
+    def shared(lo, hi):
+        if not (last and last[0] is lo and last[1] is hi):
+            last[:] = [lo, hi, bounds.enclose(generator, lo, hi)]
+        return last[2]
+
+    enclose = linear_bounds or (lambda lo, hi: shared(lo, hi).linear_bounds())
     if objective_upper is None and projection:
-        layers = bounds.Layers.of(generator)
-        objective_upper = lambda lo, hi, c: bounds.objective_upper(layers, lo, hi, c).bound  # noqa: E731
+        objective_upper = lambda lo, hi, c: shared(lo, hi).objective_upper(c).bound  # noqa: E731
     return enclose, objective_upper
 
 
