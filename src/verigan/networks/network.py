@@ -115,13 +115,13 @@ class Network:
             big = np.finfo(dtype).max
             lo, hi = (np.clip(d, -big, big).astype(dtype) for d in self.domain)
             x = np.clip(x, lo, hi)
-        h = (x - self.input_offset.astype(dtype)) / self.input_scale.astype(dtype)
+        h = (x - self.input_offset.astype(dtype, copy=False)) / self.input_scale.astype(dtype, copy=False)
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = h @ w.T.astype(dtype) + b.astype(dtype)
+            h = h @ w.T.astype(dtype, copy=False) + b.astype(dtype, copy=False)
             if k < last:
                 h = np.maximum(h, 0)
-        return h * self.output_scale.astype(dtype) + self.output_offset.astype(dtype)
+        return h * self.output_scale.astype(dtype, copy=False) + self.output_offset.astype(dtype, copy=False)
 
     def fused(self) -> Network:
         """The same function on its domain, with the transforms folded into the first and last layer."""

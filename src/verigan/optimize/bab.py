@@ -50,14 +50,31 @@ class OptimizeResult:
         return self.bound - self.value
 
 
-def _evaluate(layers: Layers, x: Array, c: Array) -> Array:
-    h = x
-    last = len(layers.weights) - 1
-    for k, (w, b) in enumerate(zip(layers.weights, layers.biases, strict=True)):
-        h = h @ w.T + b
-        if k < last:
-            h = np.maximum(h, 0)
-    return (h * c).sum(axis=1)
+@dataclass(frozen=True)
+class _Pool:
+    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, smear, owner."""
+
+    lo: Array
+    hi: Array
+    ub: Array
+    smear: Array
+    owner: IntArray
+
+    @classmethod
+    def empty(cls, n: int) -> _Pool:
+        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), np.empty(0, dtype=np.int64))
+
+    def keep(self, mask) -> _Pool:
+        return _Pool(self.lo[mask], self.hi[mask], self.ub[mask], self.smear[mask], self.owner[mask])
+
+    def extend(self, lo, hi, ub, smear, owner) -> _Pool:
+        return _Pool(
+            np.concatenate([self.lo, lo]),
+            np.concatenate([self.hi, hi]),
+            np.concatenate([self.ub, ub]),
+            np.concatenate([self.smear, smear]),
+            np.concatenate([self.owner, owner]),
+        )
 
 
 def maximize(
@@ -107,6 +124,7 @@ def maximize(
         raise InputError(f"splits_per_round must be >= 1, got {splits_per_round}")
     lower, upper = check_boxes(network, lower, upper)
     layers = Layers.of(network)
+    fused = network.fused()
     n_problems, n = lower.shape
     c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
     root_width = np.where(upper > lower, upper - lower, 1.0)
@@ -116,13 +134,7 @@ def maximize(
     pruned = np.full(n_problems, -np.inf)
     splits = np.zeros(n_problems, dtype=np.int64)
     done = np.zeros(n_problems, dtype=bool)
-    final_bound = np.full(n_problems, np.nan)
-
-    pool_lo = np.empty((0, n))
-    pool_hi = np.empty((0, n))
-    pool_ub = np.empty(0)
-    pool_coef = np.empty((0, n))
-    pool_owner = np.empty(0, dtype=np.int64)
+    pool = _Pool.empty(n)
     next_problem = 0
     active = np.empty(0, dtype=np.int64)
 
@@ -144,8 +156,9 @@ def maximize(
         mid = (lo + hi) / 2
         corner = np.where(direction >= 0, hi, lo)
         points = np.concatenate([mid, corner])
-        values = _evaluate(layers, points, c[np.concatenate([owner, owner])])
-        _raise_best(np.concatenate([owner, owner]), values, points)
+        both = np.concatenate([owner, owner])
+        values = (fused.evaluate(points) * c[both]).sum(axis=1)
+        _raise_best(both, values, points)
         return ub, smear
 
     def _raise_best(owner, values, points):
@@ -166,33 +179,26 @@ def maximize(
         if room > 0 and next_problem < n_problems:
             new = np.arange(next_problem, min(n_problems, next_problem + room))
             next_problem = new[-1] + 1
-            ub, coef = bound_boxes(lower[new], upper[new], new)
-            pool_lo = np.concatenate([pool_lo, lower[new]])
-            pool_hi = np.concatenate([pool_hi, upper[new]])
-            pool_ub = np.concatenate([pool_ub, ub])
-            pool_coef = np.concatenate([pool_coef, coef])
-            pool_owner = np.concatenate([pool_owner, new])
+            ub, smear = bound_boxes(lower[new], upper[new], new)
+            pool = pool.extend(lower[new], upper[new], ub, smear, new)
             active = np.concatenate([active, new])
         if active.size == 0:
             break
 
         # prune sub-boxes that cannot beat the best value by more than tol, remembering their bounds
-        drop = pool_ub <= best[pool_owner] + tol
+        drop = pool.ub <= best[pool.owner] + tol
         if drop.any():
-            np.maximum.at(pruned, pool_owner[drop], pool_ub[drop])
-            keep = ~drop
-            pool_lo, pool_hi, pool_ub = pool_lo[keep], pool_hi[keep], pool_ub[keep]
-            pool_coef, pool_owner = pool_coef[keep], pool_owner[keep]
+            np.maximum.at(pruned, pool.owner[drop], pool.ub[drop])
+            pool = pool.keep(~drop)
 
         # current certified bound and stopping rule, per active problem
         open_max = np.full(n_problems, -np.inf)
-        np.maximum.at(open_max, pool_owner, pool_ub)
+        np.maximum.at(open_max, pool.owner, pool.ub)
         bound = np.maximum(np.maximum(open_max, pruned), best)
-        count = np.bincount(pool_owner, minlength=n_problems)
+        count = np.bincount(pool.owner, minlength=n_problems)
         stop = (bound[active] - best[active] <= tol) | (splits[active] >= max_splits) | (count[active] == 0)
         if stop.any():
             finished = active[stop]
-            final_bound[finished] = bound[finished]
             done[finished] = True
             result = OptimizeResult(
                 finished,
@@ -206,29 +212,26 @@ def maximize(
             if on_finish is not None:
                 on_finish(result)
             active = active[~stop]
-            keep = ~done[pool_owner]
-            pool_lo, pool_hi, pool_ub = pool_lo[keep], pool_hi[keep], pool_ub[keep]
-            pool_coef, pool_owner = pool_coef[keep], pool_owner[keep]
+            pool = pool.keep(~done[pool.owner])
             continue
 
         # select each active problem's k highest-bound sub-boxes
         k = max(1, batch_size // (2 * active.size)) if splits_per_round is None else splits_per_round
-        order = np.lexsort((-pool_ub, pool_owner))
-        owner_sorted = pool_owner[order]
+        order = np.lexsort((-pool.ub, pool.owner))
+        owner_sorted = pool.owner[order]
         starts = np.searchsorted(owner_sorted, owner_sorted, side="left")
         rank = np.arange(order.size) - starts
         allowance = np.minimum(k, max_splits - splits)
         chosen = order[rank < allowance[owner_sorted]]
-        lo, hi, coef, owner = pool_lo[chosen], pool_hi[chosen], pool_coef[chosen], pool_owner[chosen]
-        keep = np.ones(pool_ub.size, dtype=bool)
+        lo, hi, smear, owner = pool.lo[chosen], pool.hi[chosen], pool.smear[chosen], pool.owner[chosen]
+        keep = np.ones(pool.ub.size, dtype=bool)
         keep[chosen] = False
-        pool_lo, pool_hi, pool_ub = pool_lo[keep], pool_hi[keep], pool_ub[keep]
-        pool_coef, pool_owner = pool_coef[keep], pool_owner[keep]
+        pool = pool.keep(keep)
         np.add.at(splits, owner, 1)
 
         # bisect along the chosen dimension and bound the children
         width = hi - lo
-        score = coef if branching == "sensitivity" else width / root_width[owner]
+        score = smear if branching == "sensitivity" else width / root_width[owner]
         score = np.where(width > 0, score, -1.0)
         dim = np.argmax(score, axis=1)
         rows = np.arange(dim.size)
@@ -240,12 +243,8 @@ def maximize(
         child_lo = np.concatenate([lo, right_lo])
         child_hi = np.concatenate([left_hi, hi])
         child_owner = np.concatenate([owner, owner])
-        ub, child_coef = bound_boxes(child_lo, child_hi, child_owner)
-        pool_lo = np.concatenate([pool_lo, child_lo])
-        pool_hi = np.concatenate([pool_hi, child_hi])
-        pool_ub = np.concatenate([pool_ub, ub])
-        pool_coef = np.concatenate([pool_coef, child_coef])
-        pool_owner = np.concatenate([pool_owner, child_owner])
+        ub, child_smear = bound_boxes(child_lo, child_hi, child_owner)
+        pool = pool.extend(child_lo, child_hi, ub, child_smear, child_owner)
 
     index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
     order = np.argsort(index)
