@@ -1,0 +1,91 @@
+"""`verigan bounds`: the npz layout, soundness on the cells, resume, and one-line errors."""
+
+import numpy as np
+
+from tests._nets import random_network
+from verigan.cli.main import main
+from verigan.networks import save_nnet
+
+
+def _net(tmp_path, rng, outputs=2):
+    path = tmp_path / "full.nnet"
+    save_nnet(random_network(rng, [4, 10, 10, outputs]), path)
+    return path
+
+
+def _run(path, out, *extra):
+    return main(
+        [
+            "bounds",
+            "--network",
+            str(path),
+            "--grid",
+            "4",
+            "3",
+            "--p-range",
+            "-2",
+            "2",
+            "--theta-range",
+            "-3",
+            "3",
+            "--max-splits",
+            "40",
+            "--out",
+            str(out),
+            *extra,
+        ]
+    )
+
+
+def test_writes_sound_bounds_in_the_documented_layout(tmp_path, rng):
+    path = _net(tmp_path, rng)
+    out = tmp_path / "b.npz"
+    assert _run(path, out, "--cells", "1:3,0:2") == 0
+    with np.load(out) as d:
+        assert d["p_edges"].shape == (5,) and d["theta_edges"].shape == (4,)
+        lo, hi = d["phi_min"], d["phi_max"]
+        assert lo.shape == hi.shape == d["converged"].shape == (4, 3)
+        computed = np.isfinite(lo)
+        assert computed[1:3, 0:2].all() and computed.sum() == 4
+        p_edges, t_edges = d["p_edges"], d["theta_edges"]
+    from verigan.networks import load_nnet
+
+    net = load_nnet(path).then_affine([[-0.74, -0.44]])
+    for i, j in zip(*np.nonzero(computed), strict=True):
+        n = 4000
+        x = np.stack(
+            [
+                rng.uniform(-0.8, 0.8, n),
+                rng.uniform(-0.8, 0.8, n),
+                rng.uniform(p_edges[i], p_edges[i + 1], n),
+                rng.uniform(t_edges[j], t_edges[j + 1], n),
+            ],
+            axis=1,
+        )
+        phi = net.evaluate(x)[:, 0]
+        assert lo[i, j] <= phi.min() and phi.max() <= hi[i, j]
+
+
+def test_rerun_resumes_and_other_settings_are_refused(tmp_path, rng, capsys):
+    path = _net(tmp_path, rng)
+    out = tmp_path / "b.npz"
+    assert _run(path, out, "--cells", "0:2,0:3") == 0
+    with np.load(out) as d:
+        first = d["phi_max"].copy()
+    capsys.readouterr()
+    assert _run(path, out) == 0
+    assert "6 already in" in capsys.readouterr().err
+    with np.load(out) as d:
+        np.testing.assert_array_equal(d["phi_max"][:2], first[:2])
+        assert np.isfinite(d["phi_max"]).all()
+    assert _run(path, out, "--tol", "0.01") == 2
+    assert "different settings" in capsys.readouterr().err
+
+
+def test_bad_input_is_one_line(tmp_path, rng, capsys):
+    path = _net(tmp_path, rng, outputs=3)
+    assert _run(path, tmp_path / "b.npz") == 2
+    err = capsys.readouterr().err
+    assert "3 outputs" in err and "Traceback" not in err
+    assert _run(_net(tmp_path, rng), tmp_path / "c.npz", "--cells", "0:9,0:1") == 2
+    assert "--cells" in capsys.readouterr().err
