@@ -2,7 +2,7 @@
 
     nice -n 10 .venv/bin/python scripts/calibrate_renderer.py [--out src/verigan/data/renderer_params.json]
 
-Three steps (about 10 minutes on 2 cores):
+Three steps (about 20 minutes on one core):
 
 1. Start from a **measured camera**. On the near-straight frames (|θ| < 4°) of
    ``../shared/xplane/smaller_ims``, straight lines fitted to the edge-line paint give the image slope dx/dy =
@@ -12,7 +12,14 @@ Three steps (about 10 minutes on 2 cores):
    and the edge lines ≈ 16 m from the centreline. The two edges meet at (202, 62) of the 430×240 frame (yaw ≈
    −2°, pitch ≈ 9°), and the vanishing point moves ≈ 6.3 px per degree of θ (focal ≈ 362 px, field of view ≈
    61°).
-2. `calibrate.fit_geometry` then `calibrate.fit_appearance` on the run-1 frames (run 2 held out).
+2. `calibrate.fit_geometry` then `calibrate.fit_appearance` (8×16 pixel error plus the lateral brightness
+   profile at capture resolution) on the run-1 frames (run 2 held out). The appearance starts from what the real
+   captures' lateral profile (`calibrate.lateral_profile`, near range) shows (`OBSERVED`): beyond the edge line
+   the ground is at the grass level (≈ 156, no brighter shoulder); the asphalt near the edges is ≈ 155 and
+   darkens smoothly towards the centreline from |u| ≈ 14 m (a broad rubber haze, ≈ 7 m wide) to ≈ 60 in the
+   wheel tracks; the edge line spreads over about a metre (X-Plane's soft texture: ``paint_blur``); the tyre
+   streaks are sharp-edged (``tyre_edge``, not fitted); the asphalt grain is coarser than a pixel
+   (``noise_blur``) and weaker (≈ 2 gray levels pixel to pixel, against the start's white noise of 7.6).
 3. **The clean stretch.** The real frames lie at downtrack 48–87 m, where tyre marks are heavy; the paper's
    data lie at 322–522 m, where there are none to fit. The published supervised MLP generator
    (``../shared/models/published/supervised_mlp.nnet``, image = (G(z, s) + 1) / 2 — the factor the fused
@@ -49,6 +56,20 @@ MEASURED = {
     "runway_width": 33.0,
 }
 """Step 1's measured camera (see the module docstring)."""
+OBSERVED = {
+    "asphalt": 155.0,
+    "shoulder": 156.0,
+    "grass": 156.0,
+    "paint": 210.0,
+    "paint_blur": 0.25,
+    "tyre_heavy": 0.6,
+    "tyre_broad": 0.5,
+    "tyre_broad_spread": 7.0,
+    "tyre_edge": 4.0,
+    "noise_sd": 5.0,
+    "noise_blur": 1.0,
+}
+"""Step 2's start for the appearance, read off the real captures' lateral profile (see the module docstring)."""
 TYRE_CLEAN_GRID = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
 
 
@@ -107,7 +128,10 @@ def main(argv=None) -> None:
         params = replace(render.RendererParams(), **MEASURED)
         params = calibrate.fit_geometry(states[fit_rows], captures[fit_rows], params, maxiter=args.maxiter)
         print("geometry: " + ", ".join(f"{k} {getattr(params, k):.3f}" for k in calibrate.GEOMETRY))
-        params = calibrate.fit_appearance(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
+        params = replace(params, **OBSERVED)
+        params = calibrate.fit_appearance(
+            states[fit_rows], images[fit_rows], params, captures=captures[fit_rows], maxiter=args.maxiter
+        )
         print("appearance: " + ", ".join(f"{k} {getattr(params, k):.3f}" for k in calibrate.APPEARANCE))
     else:
         values = json.loads(args.from_params.read_text())

@@ -56,3 +56,25 @@ def test_pixel_error_is_zero_on_its_own_renders():
     images = render.render(STATES, seed=calibrate.FIT_SEED, params=calibrate.objective_params(params))
     assert calibrate.pixel_error(params, STATES, images) == 0.0
     assert calibrate.pixel_error(replace(params, paint=params.paint + 30), STATES, images) > 0.0
+
+
+def test_lateral_profile_reads_the_surface_levels():
+    params = replace(_clean(), asphalt=120.0, shoulder=170.0, grass=90.0, haze_distance=1e9, paint=220.0)
+    captures = render.render_capture(STATES, seed=0, params=params)
+    profile = calibrate.lateral_profile(params, captures, STATES)
+    centres = (calibrate.PROFILE_BINS[1:] + calibrate.PROFILE_BINS[:-1]) / 2
+    half = params.runway_width / 2
+    asphalt = np.abs(centres) < half - params.edge_line_width - 0.5
+    shoulder = (np.abs(centres) > half + 0.5) & (np.abs(centres) < half + params.shoulder_width - 0.5)
+    assert np.isfinite(profile[asphalt]).sum() > 10 and np.isfinite(profile[shoulder]).sum() >= 2
+    np.testing.assert_allclose(profile[asphalt][np.isfinite(profile[asphalt])], 120.0, atol=1.0)
+    np.testing.assert_allclose(profile[shoulder][np.isfinite(profile[shoulder])], 170.0, atol=1.0)
+
+
+def test_profile_error_is_zero_on_its_own_renders_and_sees_the_shoulder():
+    params = replace(_clean(), shoulder=150.0)
+    captures = render.render_capture(STATES, seed=calibrate.FIT_SEED, params=calibrate.objective_params(params))
+    target = calibrate.lateral_profile(params, captures, STATES)
+    assert calibrate.profile_error(params, STATES, target) == 0.0
+    brighter = calibrate.profile_error(replace(params, shoulder=180.0), STATES, target)
+    assert brighter > calibrate.profile_error(replace(params, shoulder=155.0), STATES, target) > 0.0

@@ -138,3 +138,74 @@ def test_prepared_scene_gives_the_same_images():
         render.render(STATES, seed=0, params={"cam_height": 2.0})
     with pytest.raises(InputError, match="ss = 0"):
         render.prepare(params, ss=0)
+
+
+def test_paint_blur_softens_the_edge_line_and_keeps_its_place():
+    sharp = plain(center_width=0.0)
+    soft = replace(sharp, paint_blur=0.5)
+    line_sharp = render.render_capture(np.array([[0.0, 0.0, 400.0]]), seed=0, params=sharp)[0, 40, 180:]
+    line_soft = render.render_capture(np.array([[0.0, 0.0, 400.0]]), seed=0, params=soft)[0, 40, 180:]
+    between = (line_sharp > sharp.asphalt + 2) & (line_sharp < sharp.paint - 2)
+    between_soft = (line_soft > sharp.asphalt + 2) & (line_soft < sharp.paint - 2)
+    assert between_soft.sum() > between.sum() + 3  # the transitions spread over more pixels
+    assert line_soft.max() < line_sharp.max()  # a 0.9 m line blurred by 0.5 m loses its peak
+    assert abs(_paint_column(line_soft[None], 0) - _paint_column(line_sharp[None], 0)) < 2
+
+
+def test_shoulder_brightness_is_its_parameter():
+    dark = plain(center_width=0.0, shoulder=120.0, grass=150.0, shoulder_width=6.0)
+    bright = replace(dark, shoulder=200.0)
+    states = np.array([[-6.0, 0.0, 400.0]])  # right of the centreline: the right shoulder is near
+    a = render.render_capture(states, seed=0, params=dark)[0].astype(np.float64)
+    b = render.render_capture(states, seed=0, params=bright)[0].astype(np.float64)
+    changed = np.abs(b - a) > 1
+    assert changed.any()
+    np.testing.assert_allclose((b - a)[changed].max(), 80.0, atol=1.0)  # fully shoulder pixels move by 80
+    # only beyond the edge lines: the changed near pixels lie 15.2–21.2 m from the centreline
+    rows, cols = np.nonzero(changed[60:])
+    x, y, hits = render.ground_points(dark, rows + 60.5, cols + 0.5)
+    au = np.abs(y - states[0, 0])  # θ = 0: lateral runway coordinate u = −p + y
+    half = dark.runway_width / 2
+    assert hits.all() and np.all((au > half - 0.1) & (au < half + dark.shoulder_width + 0.1))
+
+
+def test_sharp_tyre_streaks_are_flat_topped_with_sharp_edges():
+    u = np.arange(-3.0, 3.0, 0.01)
+    one = plain(tyre_streaks=1, tyre_spread=1e-6, tyre_width_min=1.0, tyre_width_max=1.0 + 1e-9, tyre_offset=0.5)
+    gaussian = render.streak_profile(one, u, np.random.default_rng(0))
+    sharp = render.streak_profile(replace(one, tyre_edge=12.0), u, np.random.default_rng(0))
+    amp = sharp.max()
+    assert abs(u[np.argmax(sharp)] - 0.5) < 0.9 and abs(u[np.argmax(gaussian)] - 0.5) < 0.01
+    inner, outer = np.abs(u - 0.5) < 0.8, np.abs(u - 0.5) > 1.2
+    assert sharp[inner].min() > 0.9 * amp and sharp[outer].max() < 0.1 * amp  # a box of half-width 1 m
+    assert gaussian[inner].min() < 0.8 * amp and gaussian[outer].max() > 0.4 * amp  # a Gaussian is not
+
+
+def test_broad_rubber_haze_darkens_the_heavy_stretch_beside_the_streaks():
+    params = plain(tyre_heavy=0.8, tyre_clean=0.0, tyre_spread=0.5, tyre_broad=0.0)
+    hazy = replace(params, tyre_broad=1.0, tyre_broad_spread=6.0)
+    states = np.array([[-6.0, 0.0, 50.0], [-6.0, 0.0, 2000.0]])  # heavy marks, then the clean far end
+    a = render.render_capture(states, seed=0, params=params).astype(np.float64)
+    b = render.render_capture(states, seed=0, params=hazy).astype(np.float64)
+    assert b[0, 150].mean() < a[0, 150].mean() - 10  # 4–10 m from the centreline: darker with the haze
+    np.testing.assert_array_equal(a[1], b[1])  # no rubber density, no haze
+
+
+def test_noise_bank_is_unit_variance_deterministic_and_correlated_when_blurred():
+    white = render.noise_bank(3, 0.0, (2, 50, 60))
+    blurred = render.noise_bank(3, 1.5, (2, 50, 60))
+    np.testing.assert_array_equal(blurred, render.noise_bank(3, 1.5, (2, 50, 60)))
+    np.testing.assert_allclose(blurred.std(axis=(1, 2)), 1.0, rtol=1e-9)
+
+    def neighbour_correlation(f):
+        return np.corrcoef(f[:, :, 1:].ravel(), f[:, :, :-1].ravel())[0, 1]
+
+    assert abs(neighbour_correlation(white)) < 0.05 and neighbour_correlation(blurred) > 0.7
+    default = render.prepare(plain()).noise
+    np.testing.assert_array_equal(default, render.noise_bank(2022, 0.0, (8, 200, 360)).astype(np.float32))
+
+
+def test_new_parameters_default_to_the_old_renderer():
+    params = render.RendererParams()
+    assert params.paint_blur == 0.0 and params.tyre_broad == 0.0 and params.tyre_edge == 2.0
+    assert params.noise_blur == 0.0

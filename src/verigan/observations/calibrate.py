@@ -4,11 +4,15 @@
    roll, field of view) and the runway width. Objective `geometry_error`: a symmetric, capped distance in
    pixels between the real frames' bright paint pixels (`paint_mask`) and the modelled edge lines and
    centreline at the labelled states. Line positions pin the geometry far better than 8×16 blocks do.
-2. **Appearance** (`fit_appearance`): gray levels, centreline width and phase, haze, tyre-mark strength and
-   spread, image noise. Objective `pixel_error`: the mean squared difference between the real 8×16 TinyTaxiNet
-   inputs and the renders at the same labelled states, with the per-image nuisance off (gain, offset and
-   tyre-strength spread 0; the noise texture kept, since it shifts the brightest-16 block means) and one fixed
-   seed, so that the objective is a deterministic function of the parameters.
+2. **Appearance** (`fit_appearance`): gray levels, paint blur, centreline width and phase, haze, tyre-mark
+   strength, spread and broad rubber haze, image noise. Objective `appearance_error`: `pixel_error`, the mean
+   squared difference between the real 8×16 TinyTaxiNet inputs and the renders at the same labelled states,
+   plus `profile_error`, the mean squared difference (gray levels / 255) of the mean capture brightness across
+   the runway (`lateral_profile`: near-range pixels binned by their lateral ground coordinate). The 8×16
+   brightest-16 blocks alone cannot tell a bright shoulder from a wide edge line, nor a broad rubber haze from
+   brighter asphalt; the profile, at capture resolution, can. Renders with the per-image nuisance off (gain,
+   offset and tyre-strength spread 0; the noise texture kept, since it shifts the brightest-16 block means) and
+   one fixed seed, so that the objective is a deterministic function of the parameters.
 
 Optimiser for both: scipy's Nelder–Mead (adaptive), each parameter scaled by a typical step (`GEOMETRY`,
 `APPEARANCE`), the initial simplex one step along each. Nelder–Mead only refines: start it from a measured
@@ -42,6 +46,10 @@ LIMITS: dict[str, tuple[float, float]] = {
     "tyre_heavy": (0.0, 1.0),
     "tyre_spread": (0.2, 15.0),
     "runway_width": (10.0, 80.0),
+    "paint_blur": (0.0, 2.0),
+    "tyre_broad": (0.0, 5.0),
+    "tyre_broad_spread": (1.0, 30.0),
+    "noise_blur": (0.0, 4.0),
 }
 """Box the optimiser's values are clipped to (physical sense; Nelder–Mead is unconstrained)."""
 FIT_SEED = 0
@@ -61,7 +69,9 @@ GEOMETRY: dict[str, float] = {
 APPEARANCE: dict[str, float] = {
     "center_width": 0.2,
     "dash_phase": 3.0,
+    "asphalt": 8.0,
     "paint": 10.0,
+    "paint_blur": 0.1,
     "shoulder": 8.0,
     "grass": 8.0,
     "haze": 10.0,
@@ -69,7 +79,10 @@ APPEARANCE: dict[str, float] = {
     "tyre_heavy": 0.08,
     "tyre_spread": 0.8,
     "tyre_offset": 0.8,
+    "tyre_broad": 0.15,
+    "tyre_broad_spread": 1.5,
     "noise_sd": 2.0,
+    "noise_blur": 0.5,
 }
 """Stage 2 (8×16 pixel error): gray levels, marks and noise, geometry fixed."""
 PAINT_CONTRAST = 28.0
@@ -178,9 +191,59 @@ def pixel_error(params: render.RendererParams, states: np.ndarray, images: np.nd
     return float(np.mean((rendered.astype(np.float64) - images) ** 2))
 
 
-def fit_appearance(states, images, start, *, maxiter=400, log=print) -> render.RendererParams:
-    """Stage 2: minimise `pixel_error` over `APPEARANCE` (Nelder–Mead) from ``start``, geometry fixed."""
-    return _nelder_mead(lambda p: pixel_error(p, states, images), start, APPEARANCE, maxiter, log)
+PROFILE_BINS = np.arange(-24.0, 24.01, 0.5)
+"""Edges of the lateral bins of `lateral_profile`, metres (the runway, its edge lines and the grass beside)."""
+PROFILE_RANGE = (5.0, 25.0)
+"""Forward range of the ground points `lateral_profile` averages, metres (near enough to resolve the paint)."""
+PROFILE_WEIGHT = 1.0
+"""Weight of `profile_error` in `appearance_error`."""
+
+
+def lateral_profile(params: render.RendererParams, captures: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """Mean capture gray level across the runway: float64 (len(PROFILE_BINS) − 1,), NaN where a bin is empty.
+
+    The pixels of the `VIEW_ROWS` × `VIEW_COLS` window whose rays meet the ground `PROFILE_RANGE` ahead are
+    placed at their lateral runway coordinate u (from the labelled states and the camera of ``params``) and
+    averaged per bin of `PROFILE_BINS`, over all ``captures`` (N, 200, 360).
+    """
+    rows, cols = np.mgrid[VIEW_ROWS[0] : VIEW_ROWS[1], VIEW_COLS[0] : VIEW_COLS[1]]
+    x, y, hits = render.ground_points(params, rows + 0.5, cols + 0.5)
+    near = hits & (x > PROFILE_RANGE[0]) & (x < PROFILE_RANGE[1])
+    x, y = x[near], y[near]
+    n_bins = len(PROFILE_BINS) - 1
+    total, count = np.zeros(n_bins), np.zeros(n_bins)
+    for capture, (p, theta, _) in zip(captures, states, strict=True):
+        s, c = np.sin(np.radians(theta)), np.cos(np.radians(theta))
+        index = np.digitize(-p - x * s + y * c, PROFILE_BINS) - 1
+        inside = (index >= 0) & (index < n_bins)
+        gray = capture[VIEW_ROWS[0] : VIEW_ROWS[1], VIEW_COLS[0] : VIEW_COLS[1]][near].astype(np.float64)
+        total += np.bincount(index[inside], gray[inside], n_bins)
+        count += np.bincount(index[inside], None, n_bins)
+    return np.where(count > 50, total / np.maximum(count, 1), np.nan)
+
+
+def profile_error(params: render.RendererParams, states: np.ndarray, target: np.ndarray) -> float:
+    """Mean squared difference, in (gray levels / 255)², between the renders' `lateral_profile` at ``states``
+    and ``target`` (the real captures' profile), over the bins both have."""
+    captures = render.render_capture(states, seed=FIT_SEED, params=objective_params(params))
+    diff = (lateral_profile(params, captures, states) - target) / 255.0
+    return float(np.nanmean(diff**2))
+
+
+def appearance_error(params, states, images, target) -> float:
+    """Stage 2's objective: `pixel_error` + `PROFILE_WEIGHT` · `profile_error`."""
+    return pixel_error(params, states, images) + PROFILE_WEIGHT * profile_error(params, states, target)
+
+
+def fit_appearance(states, images, start, *, captures=None, maxiter=400, log=print) -> render.RendererParams:
+    """Stage 2: minimise `appearance_error` over `APPEARANCE` (Nelder–Mead) from ``start``, geometry fixed.
+
+    Without ``captures`` (the real (N, 200, 360) captures) the profile term is left out: `pixel_error` only.
+    """
+    if captures is None:
+        return _nelder_mead(lambda p: pixel_error(p, states, images), start, APPEARANCE, maxiter, log)
+    target = lateral_profile(start, captures, states)
+    return _nelder_mead(lambda p: appearance_error(p, states, images, target), start, APPEARANCE, maxiter, log)
 
 
 def evaluate(params, states, images, network=None) -> dict:
@@ -230,7 +293,9 @@ def main(argv=None) -> None:
         fitted = ", ".join(f"{k} {getattr(params, k):.3f}" for k in GEOMETRY)
         print(f"geometry: {fitted} ({time.time() - t0:.0f} s)")
     print(f"appearance start: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f}")
-    params = fit_appearance(states[fit_rows], images[fit_rows], params, maxiter=args.maxiter)
+    params = fit_appearance(
+        states[fit_rows], images[fit_rows], params, captures=captures[fit_rows], maxiter=args.maxiter
+    )
     print(
         f"appearance: fit mse {pixel_error(params, states[fit_rows], images[fit_rows]):.5f} ({time.time() - t0:.0f} s)"
     )

@@ -11,8 +11,9 @@ roll, horizontal field of view). The aircraft moves on a flat ground plane; its 
 Because pose only changes by a rotation about the vertical and a translation in the plane, each pixel's ground
 hit point is fixed in the aircraft frame: it is computed once per parameter set (`_Rays`), and rendering a
 state is a rigid motion of those points into runway coordinates (u lateral, right positive; v downtrack)
-followed by shading: asphalt with tyre-mark streaks whose density depends on v, edge lines, centreline dashes,
-touchdown-zone bars, shoulders and grass, distance haze, sky above the horizon. Pixels whose ground footprint
+followed by shading: asphalt with sharp-edged tyre-mark streaks over a broad rubber haze, both with a density
+that depends on v, softly painted (laterally blurred) edge lines and centreline dashes, touchdown-zone bars,
+shoulders and grass, distance haze, sky above the horizon. Pixels whose ground footprint
 exceeds `FAR_FOOTPRINT` (the far rows, where markings and streaks would alias) are supersampled ``ss`` ×
 ``ss``, the near rows need one sample (their footprint is a few cm); the capture is rounded to uint8 and goes
 through exactly TinyTaxiNet's preprocessing (`preprocess.from_capture`).
@@ -73,6 +74,9 @@ class RendererParams:
     dash_phase: float = 0.0
     """Downtrack of the start of a centreline dash, metres (the pattern repeats every ``dash_period``)."""
     shoulder_width: float = 3.0
+    paint_blur: float = 0.0
+    """Standard deviation of a lateral Gaussian blur of the painted lines and of the runway, shoulder and grass
+    boundaries, metres (X-Plane's runway texture is soft: its edge line spreads over about a metre)."""
     tdz_bars: tuple[tuple[float, float, float, float], ...] = ()
     """Touchdown-zone / aiming-point rectangles (v_start, length, u_inner, width), mirrored about the
     centreline."""
@@ -98,7 +102,14 @@ class RendererParams:
     tyre_streaks: int = 40
     tyre_width_min: float = 0.15
     tyre_width_max: float = 1.2
-    """Range of the streaks' widths (Gaussian standard deviations), metres."""
+    """Range of the streaks' widths (half-widths of their profiles), metres."""
+    tyre_edge: float = 2.0
+    """Exponent e of a streak's profile exp(−½ |d / width|^e): 2 is Gaussian, larger values give the dark,
+    sharp-edged streaks of real rubber deposits."""
+    tyre_broad: float = 0.0
+    """Optical depth of the broad rubber haze under the streaks (a Gaussian about ``tyre_offset``)."""
+    tyre_broad_spread: float = 8.0
+    """Standard deviation of the broad rubber haze, metres."""
     tyre_along: float = 40.0
     """Wavelength of the streaks' variation along the runway, metres."""
     # nuisance variation (per image, from the seed)
@@ -108,6 +119,9 @@ class RendererParams:
     """Log-normal spread of the tyre-mark strength."""
     noise_sd: float = 6.0
     """Image noise, gray levels (standard deviation of a per-pixel texture)."""
+    noise_blur: float = 0.0
+    """Correlation length of the noise texture, capture pixels (standard deviation of a Gaussian filter of white
+    noise, renormalised to unit variance; 0 is white noise). X-Plane's asphalt grain is coarser than a pixel."""
     texture_seed: int = 2021
     """Seed of the world-fixed streak pattern (the same runway for every image)."""
 
@@ -279,7 +293,7 @@ class _Lateral:
 
 def _lateral(params: RendererParams) -> _Lateral:
     half = params.runway_width / 2
-    reach = half + params.shoulder_width + 1.0
+    reach = half + params.shoulder_width + 1.0 + 4.0 * params.paint_blur
     u = np.arange(-reach, reach + LATERAL_STEP, LATERAL_STEP)
     au = np.abs(u)
     on_runway = au < half
@@ -288,17 +302,34 @@ def _lateral(params: RendererParams) -> _Lateral:
     )
     surface = np.where(on_runway & (au >= half - params.edge_line_width), params.paint, surface)
     centre = np.where(au < params.center_width / 2, params.paint - params.asphalt, 0.0)
+    surface, centre = (_blur(x, params.paint_blur / LATERAL_STEP) for x in (surface, centre))
     rng = np.random.default_rng(params.texture_seed)
-    streaks = []
-    for _ in range(2):
-        k = max(int(params.tyre_streaks), 1)
-        centres = params.tyre_offset + rng.normal(0.0, params.tyre_spread, k)
-        widths = rng.uniform(params.tyre_width_min, params.tyre_width_max, k)
-        amps = rng.uniform(0.2, 1.0, k)
-        prof = (amps[:, None] * np.exp(-0.5 * ((u[None, :] - centres[:, None]) / widths[:, None]) ** 2)).sum(0)
-        streaks.append(np.where(on_runway, 1.0 - np.exp(-prof), 0.0))  # saturates at 1 (fully dark)
+    haze = params.tyre_broad * np.exp(-0.5 * ((u - params.tyre_offset) / max(params.tyre_broad_spread, 1e-3)) ** 2)
+    streaks = [np.where(on_runway, 1.0 - np.exp(-(streak_profile(params, u, rng) + haze)), 0.0) for _ in range(2)]
     table = np.stack([surface, centre, streaks[0], streaks[1] - streaks[0]], axis=-1).astype(np.float32)
     return _Lateral(float(u[0]), np.ascontiguousarray(table))
+
+
+def streak_profile(params: RendererParams, u: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Optical depth of one random pattern of ``tyre_streaks`` tyre streaks across the runway at lateral ``u``
+    (metres, right positive): centres ~ N(``tyre_offset``, ``tyre_spread``²), widths ~ U[``tyre_width_min``,
+    ``tyre_width_max``], strengths ~ U[0.2, 1], profiles exp(−½ |d / width|^``tyre_edge``)."""
+    k = max(int(params.tyre_streaks), 1)
+    centres = params.tyre_offset + rng.normal(0.0, params.tyre_spread, k)
+    widths = rng.uniform(params.tyre_width_min, params.tyre_width_max, k)
+    amps = rng.uniform(0.2, 1.0, k)
+    d = np.abs(u[None, :] - centres[:, None]) / widths[:, None]
+    return (amps[:, None] * np.exp(-0.5 * d ** max(params.tyre_edge, 0.1))).sum(0)
+
+
+def _blur(values: np.ndarray, sd_samples: float) -> np.ndarray:
+    """Gaussian blur (standard deviation ``sd_samples`` grid steps) of a 1-D profile, edges held constant."""
+    if sd_samples < 0.5:
+        return values
+    half = int(np.ceil(4 * sd_samples))
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sd_samples) ** 2)
+    padded = np.pad(values, half, mode="edge")
+    return np.convolve(padded, kernel / kernel.sum(), mode="valid")
 
 
 @dataclass(frozen=True)
@@ -445,7 +476,7 @@ class Scene:
     crop_bands: tuple[_Rays, ...]
     lateral: _Lateral
     noise: np.ndarray
-    """Unit Gaussian noise fields over the capture, float32 (8, 200, 360), from ``texture_seed + 1``."""
+    """Unit-variance noise fields over the capture, float32 (8, 200, 360), from ``texture_seed + 1`` (`noise_bank`)."""
 
 
 def prepare(params: RendererParams | None = None, *, ss: int = 2) -> Scene:
@@ -457,7 +488,7 @@ def prepare(params: RendererParams | None = None, *, ss: int = 2) -> Scene:
         raise InputError(f"ss = {ss}: supersamples per pixel side must be ≥ 1")
     left, top, right, bottom = pp.CROP_BOX
     cap_w, cap_h = pp.CAPTURE_SIZE
-    noise = np.random.default_rng(params.texture_seed + 1).standard_normal((8, cap_h, cap_w))
+    noise = noise_bank(params.texture_seed + 1, params.noise_blur, (8, cap_h, cap_w))
     return Scene(
         params=params,
         ss=int(ss),
@@ -465,6 +496,18 @@ def prepare(params: RendererParams | None = None, *, ss: int = 2) -> Scene:
         lateral=_lateral(params),
         noise=noise.astype(np.float32),
     )
+
+
+def noise_bank(seed: int, blur: float, shape: tuple[int, int, int]) -> np.ndarray:
+    """Unit-variance noise fields float64 ``shape`` (K, H, W): white Gaussian noise, Gaussian-filtered with
+    standard deviation ``blur`` pixels (periodic edges, so shifted windows stay seamless) and renormalised."""
+    noise = np.random.default_rng(seed).standard_normal(shape)
+    if blur <= 0:
+        return noise
+    from scipy.ndimage import gaussian_filter
+
+    smooth = gaussian_filter(noise, sigma=(0.0, blur, blur), mode="wrap")
+    return smooth / smooth.std(axis=(1, 2), keepdims=True)
 
 
 def _scene(params, ss) -> Scene:
