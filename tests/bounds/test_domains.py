@@ -120,3 +120,84 @@ def test_domain_clip_is_respected_and_boxes_validated(rng):
         output_bounds(net, np.array([[0.5, 0.0]]), np.array([[0.0, 0.5]]))
     with pytest.raises(InputError, match=r"\(B, 2\)"):
         output_bounds(net, np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), steps=st.sampled_from([1, 5, 20]), scale=st.sampled_from([0.1, 1.0, 3.0]))
+def test_optimised_slopes_are_sound_and_never_looser_than_crown(seed, steps, scale):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 12, 12, 12, 2])
+    lo, hi = _boxes(rng, 6, 3, scale)
+    c = rng.normal(size=(6, 2))
+    layers = Layers.of(net)
+    crown = objective_upper(layers, lo, hi, c, alpha_steps=0)
+    alpha = objective_upper(layers, lo, hi, c, alpha_steps=steps)
+    assert np.all(alpha.bound <= crown.bound + 1e-12)
+    sampled = (net.evaluate(_samples(rng, lo, hi, 800)) * c[:, None, :]).sum(axis=2).max(axis=1)
+    assert np.all(sampled <= alpha.bound)
+    exact = milp_maximum(net, lo[0], hi[0], c[0])
+    assert alpha.bound[0] >= exact - 1e-9
+
+
+def test_optimised_slopes_stay_in_the_unit_interval_and_tighten_a_deep_network(rng):
+    from verigan.bounds.linear import backward, optimized_slopes
+    from verigan.bounds.zonotope import propagate_zonotope
+
+    net = random_network(rng, [2, 32, 32, 32, 32, 1])
+    lo, hi = _boxes(rng, 16, 2, 2.0)
+    layers = Layers.of(net)
+    zp = propagate_zonotope(layers, lo, hi)
+    c = np.ones((16, 1, 1))
+    slopes = optimized_slopes(layers, zp.preactivations, lo, hi, c, steps=10)
+    assert all(np.all((s >= 0) & (s <= 1)) for s in slopes)
+    adaptive = backward(layers, zp.preactivations, lo, hi, c)[0]
+    tuned = backward(layers, zp.preactivations, lo, hi, c, lower_slopes=slopes)[0]
+    assert np.all(tuned <= adaptive + 1e-12)
+    assert np.mean(tuned < adaptive - 1e-9) > 0.5  # optimisation pays on most boxes of a deep network
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_regrouped_zonotope_pass_equals_the_whole_batch_pass(seed):
+    """Splitting a batch by rows in use only drops zero rows: the bounds are those of one pass per box."""
+    import verigan.bounds.zonotope as zonotope
+
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 24, 24, 24, 2])
+    layers = Layers.of(net)
+    centre = rng.uniform(-1, 1, (40, 3))
+    width = 10.0 ** rng.uniform(-3, 0.5, (40, 3))
+    lo, hi = centre - width, centre + width
+    grouped = zonotope.propagate_zonotope(layers, lo, hi)
+    for i in range(0, 40, 7):
+        alone = zonotope.propagate_zonotope(layers, lo[i : i + 1], hi[i : i + 1])
+        for (l1, u1), (l2, u2) in zip(grouped.preactivations, alone.preactivations, strict=True):
+            np.testing.assert_allclose(l1[i], l2[0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(u1[i], u2[0], rtol=1e-12, atol=1e-12)
+        for a, b in zip(grouped.output_bounds(), alone.output_bounds(), strict=True):
+            np.testing.assert_allclose(a[i], b[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(grouped.input_radius[-1][i], alone.input_radius[-1][0], rtol=1e-12, atol=1e-12)
+
+
+def test_regrouping_happens_on_mixed_batches(rng, monkeypatch):
+    import verigan.bounds.zonotope as zonotope
+
+    calls = []
+    original = zonotope._Batch.subset
+    monkeypatch.setattr(zonotope._Batch, "subset", lambda self, sel: calls.append(sel.size) or original(self, sel))
+    net = random_network(rng, [3, 32, 32, 32, 1])
+    lo = rng.uniform(-1, 1, (64, 3))
+    width = np.where(np.arange(64)[:, None] < 32, 1e-4, 2.0)  # half tiny (stable), half wide
+    zonotope.propagate_zonotope(Layers.of(net), lo, lo + width)
+    assert calls and min(calls) >= zonotope.MIN_GROUP
+
+
+def test_attribution_is_a_nonnegative_share_of_the_relaxation_error(rng):
+    net = random_network(rng, [4, 16, 16, 1])
+    lo, hi = _boxes(rng, 8, 4, 1.0)
+    ob = objective_upper(Layers.of(net), lo, hi, np.ones((8, 1)))
+    assert ob.attribution.shape == (8, 4) and np.all(ob.attribution >= 0)
+    # an input of zero width owes nothing
+    hi2 = hi.copy()
+    hi2[:, 2] = lo[:, 2]
+    assert np.all(objective_upper(Layers.of(net), lo, hi2, np.ones((8, 1))).attribution[:, 2] == 0)

@@ -13,14 +13,18 @@ from verigan.optimize import maximize
 
 
 @settings(max_examples=20, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), branching=st.sampled_from(["sensitivity", "widest"]))
-def test_interval_contains_milp_optimum_and_is_within_tol(seed, branching):
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    branching=st.sampled_from(["attribution", "sensitivity", "widest"]),
+    alpha_steps=st.sampled_from([0, 5]),
+)
+def test_interval_contains_milp_optimum_and_is_within_tol(seed, branching, alpha_steps):
     rng = np.random.default_rng(seed)
     net = random_network(rng, [3, 8, 8, 1])
     lo = rng.uniform(-1, 0, (3, 3))
     hi = lo + rng.uniform(0.1, 1.0, (3, 3))
     c = rng.choice([-1.0, 1.0], size=(3, 1))
-    r = maximize(net, lo, hi, c, tol=1e-4, max_splits=3000, branching=branching)
+    r = maximize(net, lo, hi, c, tol=1e-4, max_splits=3000, branching=branching, alpha_steps=alpha_steps)
     for i in range(3):
         exact = milp_maximum(net, lo[i], hi[i], c[i])
         assert r.value[i] <= exact + 1e-9 <= r.bound[i] + 2e-9

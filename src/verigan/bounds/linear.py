@@ -43,29 +43,128 @@ def relaxation(l: Array, u: Array) -> Relaxation:
     return Relaxation(s, t, a)
 
 
-def backward(layers: Layers, preactivations, lower: Array, upper: Array, c: Array) -> tuple[Array, Array]:
+def _per_objective(x: Array, q: int) -> Array:
+    """Per-box rows ``(B, n)`` repeated for ``q`` objectives each, ``(B * q, n)`` (a view when ``q == 1``)."""
+    return x if q == 1 else np.repeat(x, q, axis=0)
+
+
+def backward(
+    layers: Layers, preactivations, lower: Array, upper: Array, c: Array, input_radius=None, lower_slopes=None
+):
     """CROWN backward bounds: upper bounds of ``c[:, q] . f(x)`` for ``q`` objectives at once.
 
     Arguments:
         preactivations: ``(l, u)`` of every hidden layer, each ``(B, n_k)``.
         lower, upper: boxes ``(B, n)``.
         c: objective coefficients ``(B, q, m)``.
+        input_radius: optional, per hidden layer ``(B, n, n_k)`` (`ZonotopePass.input_radius`): then also
+            the relaxation error apportioned to the inputs.
+        lower_slopes: optional, per hidden layer ``(B, q, n_k)`` in [0, 1]: the lower lines' slopes of the
+            unstable neurons (default: the adaptive choice of `relaxation`); any such slopes are sound.
 
     Returns:
-        ``(bound (B, q), coefficients (B, q, n))``, no margin; coefficients are the linear map on ``x``.
+        ``(bound (B, q), coefficients (B, q, n))``, no margin; coefficients are the linear map on ``x``. With
+        ``input_radius``, a third array ``(B, q, n)``: each unstable neuron's worst-case relaxation error in
+        the bound, shared among the inputs in proportion to their generators' part of its radius (a
+        branching score: bisecting an input shrinks its part).
     """
-    constant = c @ layers.biases[-1]
-    lam = c @ layers.weights[-1]
+    batch, q, _ = c.shape
+    n = lower.shape[1]
+    lam = c.reshape(batch * q, -1)  # one row per (box, objective): every product below is one matrix product
+    constant = lam @ layers.biases[-1]
+    lam = lam @ layers.weights[-1]
+    attribution = None if input_radius is None else np.zeros((batch, q, n))
     for k in range(len(layers.weights) - 2, -1, -1):
-        r = relaxation(*preactivations[k])
+        l, u = (_per_objective(x, q) for x in preactivations[k])
+        r = relaxation(l, u)
+        unstable = (l < 0) & (u > 0)
+        a = (
+            r.lower_slope
+            if lower_slopes is None
+            else np.where(unstable, lower_slopes[k].reshape(l.shape), r.lower_slope)
+        )
         pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
-        constant = constant + (pos * r.upper_offset[:, None, :]).sum(axis=2)
-        lam = pos * r.upper_slope[:, None, :] + neg * r.lower_slope[:, None, :]
+        if attribution is not None:
+            # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1 - a) u, -a l)
+            lower_gap = np.where(unstable, np.maximum((1 - a) * u, -a * l), 0.0)
+            error = (pos * r.upper_offset - neg * lower_gap).reshape(batch, q, -1)
+            share = input_radius[k] / np.maximum(input_radius[k].sum(axis=1, keepdims=True), 1e-300)
+            attribution += error @ np.swapaxes(share, 1, 2)
+        constant = constant + (pos * r.upper_offset).sum(axis=1)
+        lam = pos * r.upper_slope + neg * a
         constant = constant + lam @ layers.biases[k]
         lam = lam @ layers.weights[k]
-    mid, rad = (lower + upper) / 2, (upper - lower) / 2
-    bound = constant + (lam * mid[:, None, :]).sum(axis=2) + (np.abs(lam) * rad[:, None, :]).sum(axis=2)
-    return bound, lam
+    mid, rad = _per_objective((lower + upper) / 2, q), _per_objective((upper - lower) / 2, q)
+    bound = (constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1)).reshape(batch, q)
+    lam = lam.reshape(batch, q, n)
+    return (bound, lam) if attribution is None else (bound, lam, attribution)
+
+
+ALPHA_STEPS = 5
+"""Projected Adam steps on the lower slopes per bound (α-CROWN) by default; 0 keeps CROWN's adaptive slopes."""
+ALPHA_RATE = 0.2
+"""Adam's step length on the slopes (they live in [0, 1])."""
+
+
+def optimized_slopes(
+    layers: Layers, preactivations, lower: Array, upper: Array, c: Array, steps: int = ALPHA_STEPS
+) -> list[Array]:
+    """Lower slopes in [0, 1] that tighten `backward`'s bound (α-CROWN, Xu et al. 2021), ``(B, q, n_k)`` per layer.
+
+    With the intermediate bounds fixed, the bound is a piecewise-linear function of the slopes, and its
+    gradient is one more pass through the layers. Projected Adam from the slopes ``u / (u - l)`` (DeepZ's);
+    returned are, per box and objective, the best slopes seen, CROWN's adaptive ones included, so the bound
+    is never looser than CROWN's. Every slope in [0, 1] is sound: this changes only how tight the bound is.
+    """
+    batch, q, _ = c.shape
+    n_hidden = len(layers.weights) - 1
+    pre = [tuple(_per_objective(x, q) for x in lu) for lu in preactivations]
+    relaxations = [relaxation(l, u) for l, u in pre]
+    unstable = [(l < 0) & (u > 0) for l, u in pre]
+    mid, rad = _per_objective((lower + upper) / 2, q), _per_objective((upper - lower) / 2, q)
+    top = c.reshape(batch * q, -1)
+
+    def bound_of(slopes):
+        """The bound for these slopes, the coefficients on each hidden layer's outputs, and on ``x``."""
+        constant = top @ layers.biases[-1]
+        lam = top @ layers.weights[-1]
+        tape = [None] * n_hidden
+        for k in range(n_hidden - 1, -1, -1):
+            r = relaxations[k]
+            tape[k] = lam
+            pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
+            constant = constant + (pos * r.upper_offset).sum(axis=1)
+            lam = pos * r.upper_slope + neg * slopes[k]
+            constant = constant + lam @ layers.biases[k]
+            lam = lam @ layers.weights[k]
+        return constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1), tape, lam
+
+    best = [r.lower_slope for r in relaxations]
+    best_bound = bound_of(best)[0]
+    slopes = [np.where(m, r.upper_slope, r.lower_slope) for m, r in zip(unstable, relaxations, strict=True)]
+    first = [np.zeros_like(x) for x in slopes]
+    second = [np.zeros_like(x) for x in slopes]
+    for step in range(steps + 1):
+        bound, tape, lam = bound_of(slopes)
+        better = bound < best_bound
+        best_bound = np.where(better, bound, best_bound)
+        best = [np.where(better[:, None], x, b) for x, b in zip(slopes, best, strict=True)]
+        if step == steps:
+            break
+        # reverse: d bound / d slopes, from the input side up
+        grad = mid + np.sign(lam) * rad
+        for k in range(n_hidden):
+            r, lam_k = relaxations[k], tape[k]
+            g_pre = grad @ layers.transposed[k] + layers.biases[k]
+            g_slope = np.where(unstable[k] & (lam_k < 0), g_pre * lam_k, 0.0)
+            grad = np.where(lam_k > 0, g_pre * r.upper_slope + r.upper_offset, g_pre * slopes[k])
+            first[k] = 0.9 * first[k] + 0.1 * g_slope
+            second[k] = 0.999 * second[k] + 0.001 * g_slope**2
+            m_hat = first[k] / (1 - 0.9 ** (step + 1))
+            v_hat = second[k] / (1 - 0.999 ** (step + 1))
+            moved = np.clip(slopes[k] - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0)
+            slopes[k] = np.where(unstable[k], moved, slopes[k])
+    return [x.reshape(batch, q, -1) for x in best]
 
 
 def _zonotope_objective(zp: ZonotopePass, c: Array) -> Array:
@@ -90,27 +189,33 @@ class ObjectiveBound:
     """An upper bound of ``c . f`` per box, with what branch and bound needs to branch and to search.
 
     ``bound`` ``(B,)``; ``gradient`` ``(B, n)`` bounds ``|d(c . f)/dx|`` on the box; ``direction`` ``(B, n)``
-    is CROWN's linear map on ``x`` (its sign points to the corner that maximises the linear bound).
+    is CROWN's linear map on ``x`` (its sign points to the corner that maximises the linear bound);
+    ``attribution`` ``(B, n)`` the relaxation error of the bound apportioned to the inputs (see `backward`).
     """
 
     bound: Array
     gradient: Array
     direction: Array
+    attribution: Array
 
 
-def objective_upper(layers: Layers, lower: Array, upper: Array, c: Array) -> ObjectiveBound:
+def objective_upper(
+    layers: Layers, lower: Array, upper: Array, c: Array, alpha_steps: int = ALPHA_STEPS
+) -> ObjectiveBound:
     """Sound upper bound of ``c . f(x)`` over each box, and a bound on the objective's input gradient.
 
     Arguments:
         layers: the fused network.
         lower, upper: boxes ``(B, n)`` (already inside the network's domain).
         c: objective coefficients ``(B, m)`` (e.g. +1 to maximise, -1 to minimise a single output).
+        alpha_steps: steps of `optimized_slopes` for the backward pass (0: CROWN's adaptive slopes).
 
     Returns:
         `ObjectiveBound`: the best of the DeepZ, CROWN and interval bounds, widened by the rounding margin;
-        ``gradient * width`` is ReluVal's smear, the sensitivity used for branching.
+        ``gradient * width`` is ReluVal's smear and ``attribution`` the relaxation error per input, the two
+        sensitivities branch and bound can branch on.
     """
-    return Enclosure(layers, lower, upper, propagate_zonotope(layers, lower, upper)).objective_upper(c)
+    return Enclosure(layers, lower, upper, propagate_zonotope(layers, lower, upper)).objective_upper(c, alpha_steps)
 
 
 @dataclass(frozen=True)
@@ -129,16 +234,29 @@ class Enclosure:
         """`linear_bounds` on this pass's boxes."""
         return _linear_bounds(self)
 
-    def objective_upper(self, c: Array) -> ObjectiveBound:
+    def objective_upper(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> ObjectiveBound:
         """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes."""
+        bound, lam, attribution = self._objective(c, alpha_steps, attribute=True)
+        gradient = gradient_bound(self.layers, self.zonotope.preactivations, c)
+        return ObjectiveBound(bound, gradient, lam, attribution)
+
+    def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:
+        """The sound upper bound of `objective_upper` alone, ``(B,)`` (no gradient bound is computed)."""
+        return self._objective(c, alpha_steps)[0]
+
+    def _objective(self, c: Array, alpha_steps: int, attribute: bool = False) -> tuple[Array, ...]:
+        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``[, attribution ``(B, n)``]) for objectives ``c``."""
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
-        crown, lam = backward(layers, zp.preactivations, lower, upper, c)
+        slopes = optimized_slopes(layers, zp.preactivations, lower, upper, c, alpha_steps) if alpha_steps else None
+        crown, lam, *attribution = backward(
+            layers, zp.preactivations, lower, upper, c, zp.input_radius if attribute else None, slopes
+        )
         interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)
         bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
-        return ObjectiveBound(widen(bound, bound)[1], gradient_bound(layers, zp.preactivations, c[:, 0]), lam[:, 0, :])
+        return (widen(bound, bound)[1], lam[:, 0, :], *(a[:, 0, :] for a in attribution))
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,15 @@ class ZonotopePass:
     """Pre-activation bounds of the hidden layers, the output zonotope, and the output's interval bounds.
 
     Every pre-activation bound is intersected with interval arithmetic run alongside on the tightened
-    bounds, so no bound here is looser than `Interval`'s.
+    bounds, so no bound here is looser than `Interval`'s. ``input_radius[k]`` ``(B, n_in, n_k)`` is the part of
+    hidden layer ``k``'s radius owed to each input's own generator (what bisecting that input would halve).
     """
 
     preactivations: list[tuple[Array, Array]]
     centre: Array
     generators: Array
     interval: tuple[Array, Array]
+    input_radius: list[Array]
 
     def output_bounds(self) -> tuple[Array, Array]:
         radius = np.abs(self.generators).sum(axis=1)
@@ -41,25 +43,89 @@ class ZonotopePass:
         )
 
 
+REGROUP_BELOW = 0.6
+"""A batch is split in two when its boxes use on average less than this share of its generator rows."""
+MIN_GROUP = 8
+"""No group smaller than this is split off."""
+
+
+@dataclass
+class _Batch:
+    """A batch of zonotopes between layers.
+
+    ``generators`` ``(g, B, n)`` holds the input block (``n_in`` rows), then one block of error rows per
+    ReLU layer so far; ``blocks[j]`` ``(B,)`` counts the rows of block ``j`` each box uses (its first ones;
+    the rest are zero), and the block is ``max(blocks[j])`` rows wide. ``pending`` = (slot values ``(w, B)``,
+    neuron indices ``(w, B)``, slots used ``(B,)``) are the last ReLU's error terms, which enter the next layer
+    as scaled rows of its weight matrix.
+    """
+
+    centre: Array
+    generators: Array
+    blocks: list
+    pending: tuple | None
+    post_l: Array
+    post_u: Array
+    n_in: int
+
+    def rows_used(self) -> Array:
+        used = np.full(self.centre.shape[0], self.n_in)
+        for counts in self.blocks:
+            used = used + counts
+        return used if self.pending is None else used + self.pending[2]
+
+    def subset(self, sel: Array) -> _Batch:
+        """Boxes ``sel`` only, without the rows none of them uses."""
+        rows, start, blocks = [np.arange(self.n_in)], self.n_in, []
+        for counts in self.blocks:
+            rows.append(start + np.arange(counts[sel].max()))
+            start += counts.max()
+            blocks.append(counts[sel])
+        rows = np.concatenate(rows)
+        pending = None
+        if self.pending is not None:
+            values, index, counts = self.pending
+            w = counts[sel].max()
+            pending = (values[:w][:, sel], index[:w][:, sel], counts[sel]) if w else None
+        generators = self.generators[rows[:, None], sel[None, :]]
+        return _Batch(self.centre[sel], generators, blocks, pending, self.post_l[sel], self.post_u[sel], self.n_in)
+
+
 def propagate_zonotope(layers: Layers, lower: Array, upper: Array) -> ZonotopePass:
     """DeepZ through every layer; hidden pre-activation bounds are kept for CROWN's backward pass.
 
     Generators are stored generator-first, ``(g, B, n)``, so that each layer's block is contiguous. A ReLU's
     new error terms are kept as (slot value, neuron index) pairs and enter the next layer as rows of its
-    weight matrix scaled by ``μ`` (a gather, not a product with a mostly-zero block).
+    weight matrix scaled by ``μ`` (a gather, not a product with a mostly-zero block). A layer costs as much as
+    the batch has rows, so where boxes use far fewer rows than the batch holds, the batch is sorted by rows
+    in use and split in two, and each part goes on with only its own rows (`REGROUP_BELOW`); the bounds are
+    the same, as the rows dropped are zero.
     """
     batch, n = lower.shape
-    centre = (lower + upper) / 2
     generators = np.zeros((n, batch, n))
     idx = np.arange(n)
     generators[idx, :, idx] = ((upper - lower) / 2).T
-    pending = None
-    post_l, post_u = lower, upper
-    preactivations = []
+    state = _Batch((lower + upper) / 2, generators, [], None, lower, upper, n)
+    preactivations, centre, generators, interval, input_radius = _propagate(layers, 0, state)
+    return ZonotopePass(preactivations, centre, np.swapaxes(generators, 0, 1), interval, input_radius)
+
+
+def _propagate(layers: Layers, first: int, state: _Batch):
+    """Layers ``first..`` on a batch: pre-activation bounds, output centre, generators ``(g, B, m)``, interval and
+    input radii (as `ZonotopePass`)."""
+    centre, generators, blocks, pending = state.centre, state.generators, list(state.blocks), state.pending
+    post_l, post_u = state.post_l, state.post_u
+    batch = centre.shape[0]
+    preactivations, input_radius = [], []
     last = len(layers.weights) - 1
-    for k, (w, b, w_abs, w_t) in enumerate(
-        zip(layers.weights, layers.biases, layers.abs_weights, layers.transposed, strict=True)
-    ):
+    for k in range(first, last + 1):
+        if k > first:
+            state = _Batch(centre, generators, blocks, pending, post_l, post_u, state.n_in)
+            parts = _split(state)
+            if parts is not None:
+                parts = [(sel, _propagate(layers, k, state.subset(sel))) for sel in parts]
+                return _join(preactivations, input_radius, parts, batch)
+        w, b, w_abs, w_t = layers.weights[k], layers.biases[k], layers.abs_weights[k], layers.transposed[k]
         m = w.shape[0]
         centre = centre @ w.T + b
         g = generators.shape[0]
@@ -67,8 +133,9 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array) -> ZonotopePa
         out = np.empty((g + extra, batch, m))
         np.matmul(generators.reshape(g * batch, -1), w.T, out=out[:g].reshape(g * batch, m))
         if extra:
-            mu, neuron = pending
+            mu, neuron, counts = pending
             np.multiply(w_t[neuron], mu[:, :, None], out=out[g:])
+            blocks.append(counts)
         generators = out
         box_centre = ((post_l + post_u) / 2) @ w.T + b
         box_radius = ((post_u - post_l) / 2) @ w_abs.T
@@ -79,9 +146,44 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array) -> ZonotopePa
         l = np.maximum(centre - radius, interval[0])
         u = np.minimum(centre + radius, interval[1])
         preactivations.append((l, u))
+        input_radius.append(np.abs(np.swapaxes(generators[: state.n_in], 0, 1)))
         centre, pending = _relu(centre, generators, l, u)
         post_l, post_u = np.maximum(l, 0), np.maximum(u, 0)
-    return ZonotopePass(preactivations, centre, np.swapaxes(generators, 0, 1), interval)
+    return preactivations, centre, generators, interval, input_radius
+
+
+def _split(state: _Batch):
+    """Two index sets (sorted by rows in use) when splitting pays, else None."""
+    used = state.rows_used()
+    batch = used.size
+    rows = state.generators.shape[0] + (0 if state.pending is None else state.pending[0].shape[0])
+    if batch < 2 * MIN_GROUP or used.mean() >= REGROUP_BELOW * rows:
+        return None
+    order = np.argsort(used, kind="stable")
+    cut = np.arange(MIN_GROUP, batch - MIN_GROUP + 1)
+    cost = cut * used[order][cut - 1] + (batch - cut) * used[order][-1]
+    at = cut[np.argmin(cost)]
+    return order[:at], order[at:]
+
+
+def _join(head: list, head_radius: list, parts: list, batch: int):
+    """Reassemble the parts' results in the batch's order, after the layers done on the whole batch."""
+    sel = np.concatenate([s for s, _ in parts])
+    inverse = np.empty(batch, dtype=np.int64)
+    inverse[sel] = np.arange(batch)
+    results = [r for _, r in parts]
+
+    def stack(arrays):
+        return np.concatenate(arrays)[inverse]
+
+    n_hidden = len(results[0][0])
+    tail = [tuple(stack([r[0][j][i] for r in results]) for i in (0, 1)) for j in range(n_hidden)]
+    centre = stack([r[1] for r in results])
+    g = max(r[2].shape[0] for r in results)
+    generators = np.concatenate([np.pad(r[2], ((0, g - r[2].shape[0]), (0, 0), (0, 0))) for r in results], axis=1)
+    interval = tuple(stack([r[3][i] for r in results]) for i in (0, 1))
+    radius = [stack([r[4][j] for r in results]) for j in range(n_hidden)]
+    return head + tail, centre, generators[:, inverse], interval, head_radius + radius
 
 
 def _relu(centre: Array, generators: Array, l: Array, u: Array):
@@ -101,7 +203,7 @@ def _relu(centre: Array, generators: Array, l: Array, u: Array):
     index = np.zeros((width, centre.shape[0]), dtype=np.int64)
     values[slot, box] = mu[box, neuron]
     index[slot, box] = neuron
-    return centre, (values, index)
+    return centre, (values, index, counts)
 
 
 class Zonotope(Domain):

@@ -13,7 +13,7 @@ import numpy as np
 from verigan._errors import InputError, StoreError
 from verigan.cli._options import load_network, network_conventions, progress_bar
 
-BOUNDS_VERSION = 1
+BOUNDS_VERSION = 2
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
@@ -100,7 +100,20 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 @click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
 @click.option("--tol", type=float, default=1e-4, show_default=True, help="Absolute gap (degrees) to converge.")
 @click.option("--max-splits", type=int, default=1000, show_default=True, help="Bisections per bound.")
-@click.option("--branching", type=click.Choice(["sensitivity", "widest"]), default="sensitivity", show_default=True)
+@click.option(
+    "--branching",
+    type=click.Choice(["attribution", "sensitivity", "widest"]),
+    default="attribution",
+    show_default=True,
+    help="Input to bisect: most relaxation error, largest smear, or widest.",
+)
+@click.option(
+    "--alpha-steps",
+    type=int,
+    default=5,
+    show_default=True,
+    help="Optimisation steps on the backward pass's lower slopes per sub-box (α-CROWN; 0: CROWN).",
+)
 @click.option("--batch-size", type=int, default=128, show_default=True, help="Sub-boxes per bound call.")
 @click.option(
     "--splits-per-round",
@@ -127,6 +140,7 @@ def cli(
     tol,
     max_splits,
     branching,
+    alpha_steps,
     batch_size,
     splits_per_round,
     out,
@@ -173,8 +187,10 @@ def cli(
         raise InputError(f"--grid must be positive, got {n_p} {n_t}")
     if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
         raise InputError("--p-range and --theta-range must be increasing")
-    if not tol > 0 or max_splits < 0 or batch_size < 2 or splits_per_round < 1:
-        raise InputError("--tol must be > 0, --max-splits >= 0, --batch-size >= 2 and --splits-per-round >= 1")
+    if not tol > 0 or max_splits < 0 or batch_size < 2 or splits_per_round < 1 or alpha_steps < 0:
+        raise InputError(
+            "--tol must be > 0, --max-splits >= 0, --batch-size >= 2, --splits-per-round >= 1 and --alpha-steps >= 0"
+        )
     p_edges = np.linspace(p_range[0], p_range[1], n_p + 1)
     t_edges = np.linspace(theta_range[0], theta_range[1], n_t + 1)
     settings = {
@@ -191,6 +207,7 @@ def cli(
         "tol": tol,
         "max_splits": max_splits,
         "branching": branching,
+        "alpha_steps": alpha_steps,
         "splits_per_round": splits_per_round,
         "bounds_version": BOUNDS_VERSION,
     }
@@ -259,6 +276,7 @@ def cli(
                 tol=tol,
                 max_splits=max_splits,
                 branching=branching,
+                alpha_steps=alpha_steps,
                 batch_size=batch_size,
                 splits_per_round=splits_per_round,
                 progress=progress,

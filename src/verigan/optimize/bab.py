@@ -24,10 +24,10 @@ import numpy as np
 from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import Layers, check_boxes
-from verigan.bounds.linear import objective_upper
+from verigan.bounds.linear import ALPHA_STEPS, objective_upper
 from verigan.networks.network import Network
 
-BRANCHING = ("sensitivity", "widest")
+BRANCHING = ("attribution", "sensitivity", "widest")
 
 
 @dataclass(frozen=True)
@@ -52,12 +52,12 @@ class OptimizeResult:
 
 @dataclass(frozen=True)
 class _Pool:
-    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, smear, owner."""
+    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner."""
 
     lo: Array
     hi: Array
     ub: Array
-    smear: Array
+    score: Array
     owner: IntArray
 
     @classmethod
@@ -65,14 +65,14 @@ class _Pool:
         return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), np.empty(0, dtype=np.int64))
 
     def keep(self, mask) -> _Pool:
-        return _Pool(self.lo[mask], self.hi[mask], self.ub[mask], self.smear[mask], self.owner[mask])
+        return _Pool(self.lo[mask], self.hi[mask], self.ub[mask], self.score[mask], self.owner[mask])
 
-    def extend(self, lo, hi, ub, smear, owner) -> _Pool:
+    def extend(self, lo, hi, ub, score, owner) -> _Pool:
         return _Pool(
             np.concatenate([self.lo, lo]),
             np.concatenate([self.hi, hi]),
             np.concatenate([self.ub, ub]),
-            np.concatenate([self.smear, smear]),
+            np.concatenate([self.score, score]),
             np.concatenate([self.owner, owner]),
         )
 
@@ -85,7 +85,8 @@ def maximize(
     *,
     tol: float = 1e-4,
     max_splits: int = 1000,
-    branching: str = "sensitivity",
+    branching: str = "attribution",
+    alpha_steps: int = ALPHA_STEPS,
     batch_size: int = 128,
     max_active: int = 1024,
     splits_per_round: int | None = 1,
@@ -99,8 +100,13 @@ def maximize(
         c: objective coefficients, ``(P, m)`` or ``(m,)``; use ``-c`` to minimise.
         tol: absolute gap at which a problem is converged.
         max_splits: bisections per problem (the paper's budget: 1000).
-        branching: ``"sensitivity"`` (largest smear: gradient bound x width, as ReluVal) or ``"widest"``
-            (largest width relative to the problem's box).
+        branching: ``"attribution"`` (the input owed the most relaxation error in the box's bound, see
+            `verigan.bounds.linear.backward`), ``"sensitivity"`` (largest smear: gradient bound x width, as
+            ReluVal) or ``"widest"``
+            (largest width relative to the problem's box). Attribution measured best on the published network.
+        alpha_steps: steps of optimisation of the backward pass's lower slopes per sub-box (α-CROWN; 0 is
+            CROWN's adaptive slopes). 5 doubled the bounds converged at the default budget on the published
+            network at about the same time per cell.
         batch_size: sub-boxes bounded per call. Sub-boxes are sorted by size first and a call costs as
             much as its box with the most unstable neurons, so small calls waste less: 128 measured 1.4x
             faster than 2048 on the published network (same results).
@@ -120,6 +126,8 @@ def maximize(
         raise InputError(f"tol must be positive, got {tol}")
     if max_splits < 0:
         raise InputError(f"max_splits must be >= 0, got {max_splits}")
+    if alpha_steps < 0:
+        raise InputError(f"alpha_steps must be >= 0, got {alpha_steps}")
     if splits_per_round is not None and splits_per_round < 1:
         raise InputError(f"splits_per_round must be >= 1, got {splits_per_round}")
     lower, upper = check_boxes(network, lower, upper)
@@ -139,27 +147,28 @@ def maximize(
     active = np.empty(0, dtype=np.int64)
 
     def bound_boxes(lo, hi, owner):
-        """Bounds and smears of sub-boxes, and concrete values at centres and linear-bound corners.
+        """Bounds and scores of sub-boxes, and concrete values at centres and linear-bound corners.
 
         Boxes are bounded in chunks of similar size: a chunk costs as much as its box with the most
         unstable neurons.
         """
         ub = np.empty(lo.shape[0])
-        smear = np.empty_like(lo)
+        score = np.empty_like(lo)
         direction = np.empty_like(lo)
         size = np.log(np.maximum(hi - lo, 1e-300) / root_width[owner]).sum(axis=1)
         by_size = np.argsort(size, kind="stable")
         for s in range(0, lo.shape[0], batch_size):
             e = by_size[s : s + batch_size]
-            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]])
-            ub[e], smear[e], direction[e] = ob.bound, ob.gradient * (hi[e] - lo[e]), ob.direction
+            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps)
+            sensitivity = ob.attribution if branching == "attribution" else ob.gradient * (hi[e] - lo[e])
+            ub[e], score[e], direction[e] = ob.bound, sensitivity, ob.direction
         mid = (lo + hi) / 2
         corner = np.where(direction >= 0, hi, lo)
         points = np.concatenate([mid, corner])
         both = np.concatenate([owner, owner])
         values = (fused.evaluate(points) * c[both]).sum(axis=1)
         _raise_best(both, values, points)
-        return ub, smear
+        return ub, score
 
     def _raise_best(owner, values, points):
         order = np.lexsort((-values, owner))
@@ -179,8 +188,8 @@ def maximize(
         if room > 0 and next_problem < n_problems:
             new = np.arange(next_problem, min(n_problems, next_problem + room))
             next_problem = new[-1] + 1
-            ub, smear = bound_boxes(lower[new], upper[new], new)
-            pool = pool.extend(lower[new], upper[new], ub, smear, new)
+            ub, score = bound_boxes(lower[new], upper[new], new)
+            pool = pool.extend(lower[new], upper[new], ub, score, new)
             active = np.concatenate([active, new])
         if active.size == 0:
             break
@@ -223,7 +232,7 @@ def maximize(
         rank = np.arange(order.size) - starts
         allowance = np.minimum(k, max_splits - splits)
         chosen = order[rank < allowance[owner_sorted]]
-        lo, hi, smear, owner = pool.lo[chosen], pool.hi[chosen], pool.smear[chosen], pool.owner[chosen]
+        lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
         keep = np.ones(pool.ub.size, dtype=bool)
         keep[chosen] = False
         pool = pool.keep(keep)
@@ -231,7 +240,7 @@ def maximize(
 
         # bisect along the chosen dimension and bound the children
         width = hi - lo
-        score = smear if branching == "sensitivity" else width / root_width[owner]
+        score = width / root_width[owner] if branching == "widest" else score
         score = np.where(width > 0, score, -1.0)
         dim = np.argmax(score, axis=1)
         rows = np.arange(dim.size)
@@ -243,8 +252,8 @@ def maximize(
         child_lo = np.concatenate([lo, right_lo])
         child_hi = np.concatenate([left_hi, hi])
         child_owner = np.concatenate([owner, owner])
-        ub, child_smear = bound_boxes(child_lo, child_hi, child_owner)
-        pool = pool.extend(child_lo, child_hi, ub, child_smear, child_owner)
+        ub, child_score = bound_boxes(child_lo, child_hi, child_owner)
+        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner)
 
     index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
     order = np.argsort(index)

@@ -9,6 +9,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
+from verigan.bounds.linear import ALPHA_STEPS
 from verigan.networks.network import Network
 from verigan.optimize.bab import OptimizeResult, maximize
 
@@ -52,7 +53,8 @@ def control_bounds(
     latent_bound: float = 0.8,
     tol: float = 1e-4,
     max_splits: int = 1000,
-    branching: str = "sensitivity",
+    branching: str = "attribution",
+    alpha_steps: int = ALPHA_STEPS,
     batch_size: int = 128,
     max_active: int = 1024,
     splits_per_round: int | None = 1,
@@ -64,7 +66,8 @@ def control_bounds(
         network: maps ``(z1, z2, p, θ)`` (physical units) to φ (degrees), one output.
         state_lower, state_upper: cells ``(C, 2)`` in ``(p m, θ deg)``.
         latent_bound: the latent box is ``[-latent_bound, latent_bound]^2`` (the paper: 0.8).
-        tol, max_splits, branching, batch_size, max_active, splits_per_round: as in `maximize`, per bound.
+        tol, max_splits, branching, alpha_steps, batch_size, max_active, splits_per_round: as in `maximize`,
+            per bound.
         progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
 
     Returns:
@@ -106,6 +109,7 @@ def control_bounds(
         tol=tol,
         max_splits=max_splits,
         branching=branching,
+        alpha_steps=alpha_steps,
         batch_size=batch_size,
         max_active=max_active,
         splits_per_round=splits_per_round,

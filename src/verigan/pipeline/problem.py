@@ -84,7 +84,8 @@ class Settings:
 
     tol: float = 0.01
     max_splits: int = 250
-    branching: str = "sensitivity"
+    branching: str = "attribution"
+    alpha_steps: int = 5
     batch_size: int = 128
     chunk_size: int = 64
     grid_exit: str = "clamp"
@@ -319,7 +320,8 @@ def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
         ("batch_size", s.batch_size >= 2),
         ("chunk_size", s.chunk_size >= 1),
         ("grid_exit", s.grid_exit in ("clamp", "fail")),
-        ("branching", s.branching in ("sensitivity", "widest")),
+        ("branching", s.branching in ("attribution", "sensitivity", "widest")),
+        ("alpha_steps", s.alpha_steps >= 0),
         ("recall_images", s.recall_images >= 0),
         ("recall_tol", s.recall_tol > 0),
         ("recall_max_splits", s.recall_max_splits >= 0),

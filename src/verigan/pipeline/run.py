@@ -30,7 +30,7 @@ from verigan.pipeline.store import Store, key_of, write_bytes_atomic, write_npz_
 Progress = Callable[[str, int, int], None]
 """``progress(stage, done, total)``: stage is "bounds", "recall" or "simulate"."""
 
-STORE_VERSION = 1
+STORE_VERSION = 2
 SIM_STARTS_P = (-8.0, -4.0, 0.0, 4.0, 8.0)
 """Closed-loop simulation starts, crosstrack error (m), heading 0°."""
 SIM_DURATION = 20.0
@@ -174,6 +174,7 @@ def bounds_key(problem: Problem, control: Network) -> str:
         "tol": s.tol,
         "max_splits": s.max_splits,
         "branching": s.branching,
+        "alpha_steps": s.alpha_steps,
         "batch_size": s.batch_size,
         "chunk_size": s.chunk_size,
     }
@@ -192,6 +193,7 @@ def chunk_bounds(control: Network, lower, upper, settings: Settings, latent_boun
         tol=settings.tol,
         max_splits=settings.max_splits,
         branching=settings.branching,
+        alpha_steps=settings.alpha_steps,
         batch_size=settings.batch_size,
         progress=progress,
     )
