@@ -75,7 +75,9 @@ def main():
     ap.add_argument("--budgets", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--budget-cells", type=int, default=8)
     ap.add_argument("--max-splits", type=int, default=1000)
-    ap.add_argument("--branching", default="sensitivity")
+    ap.add_argument("--branching", default="attribution")
+    ap.add_argument("--alpha-steps", type=int, default=5)
+    ap.add_argument("--compare", action="store_true", help="also run CROWN slopes + smear branching on the cells")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     if not args.network.exists():
@@ -97,12 +99,31 @@ def main():
         q = np.quantile(gaps, [0.5, 0.9, 0.99, 1.0])
         print(f"  gap (deg): median {q[0]:.2e}, p90 {q[1]:.2e}, p99 {q[2]:.2e}, max {q[3]:.3g}")
 
-    print(f"network {args.network.name}, latent 0.8, tol 1e-4, max splits {args.max_splits}, {args.branching}")
+    print(
+        f"network {args.network.name}, latent 0.8, tol 1e-4, max splits {args.max_splits}, {args.branching} branching, "
+        f"{args.alpha_steps} alpha steps"
+    )
+    engine = dict(max_splits=args.max_splits, branching=args.branching, alpha_steps=args.alpha_steps)
     t0 = time.perf_counter()
-    cb = control_bounds(net, lo, hi, max_splits=args.max_splits, branching=args.branching)
+    cb = control_bounds(net, lo, hi, **engine)
     t_verigan = time.perf_counter() - t0
     gaps = np.concatenate([cb.gap_min, cb.gap_max])
     report("verigan batched B&B", t_verigan, len(cells), cb.n_splits.ravel(), cb.converged, gaps)
+    print(f"  bounds within 1e-2 of the best attained value: {np.mean(gaps <= 1e-2):.1%}")
+    if args.compare:
+        t0 = time.perf_counter()
+        old = control_bounds(net, lo, hi, max_splits=args.max_splits, branching="sensitivity", alpha_steps=0)
+        t_old = time.perf_counter() - t0
+        old_gaps = np.concatenate([old.gap_min, old.gap_max])
+        report(
+            "same loop, CROWN slopes + smear branching",
+            t_old,
+            len(cells),
+            old.n_splits.ravel(),
+            old.converged,
+            old_gaps,
+        )
+        print(f"  bounds within 1e-2: {np.mean(old_gaps <= 1e-2):.1%}; time ratio {t_old / t_verigan:.2f}x")
 
     nb = min(args.baseline_cells, len(cells))
     if nb:
@@ -126,7 +147,7 @@ def main():
     nc = min(args.budget_cells, len(cells))
     for budget in args.budgets:
         t0 = time.perf_counter()
-        r = control_bounds(net, lo[:nc], hi[:nc], max_splits=budget, branching=args.branching)
+        r = control_bounds(net, lo[:nc], hi[:nc], **{**engine, "max_splits": budget})
         g = np.concatenate([r.gap_min, r.gap_max])
         print(
             f"budget {budget:>6} splits, {nc} cells: both converged {r.converged.mean():.1%}, "

@@ -201,3 +201,21 @@ def test_attribution_is_a_nonnegative_share_of_the_relaxation_error(rng):
     hi2 = hi.copy()
     hi2[:, 2] = lo[:, 2]
     assert np.all(objective_upper(Layers.of(net), lo, hi2, np.ones((8, 1))).attribution[:, 2] == 0)
+
+
+def test_inputs_of_zero_width_carry_no_generator_and_change_nothing(rng):
+    net = random_network(rng, [4, 16, 16, 3])
+    lo, hi = _boxes(rng, 12, 4, 0.7)
+    hi[:, 1] = lo[:, 1]  # input 1 fixed in every box
+    lb = linear_bounds(net, lo, hi)
+    assert np.all(lb.A_lower[:, :, 1] == 0)
+    x = _samples(rng, lo, hi, 400)
+    y = net.evaluate(x)
+    low = np.einsum("bmn,bsn->bsm", lb.A_lower, x) + lb.b_lower[:, None, :]
+    high = np.einsum("bmn,bsn->bsm", lb.A_upper, x) + lb.b_upper[:, None, :]
+    assert np.all(low <= y) and np.all(y <= high)
+    # the same boxes with input 1 given a tiny width bound the outputs to within that width's effect
+    wide = output_bounds(net, lo, hi + np.array([0, 1e-12, 0, 0]), Zonotope())
+    fixed = output_bounds(net, lo, hi, Zonotope())
+    np.testing.assert_allclose(fixed.lower, wide.lower, atol=1e-9)
+    np.testing.assert_allclose(fixed.upper, wide.upper, atol=1e-9)

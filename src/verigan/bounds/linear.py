@@ -200,7 +200,7 @@ class ObjectiveBound:
 
 
 def objective_upper(
-    layers: Layers, lower: Array, upper: Array, c: Array, alpha_steps: int = ALPHA_STEPS
+    layers: Layers, lower: Array, upper: Array, c: Array, alpha_steps: int = ALPHA_STEPS, above=None
 ) -> ObjectiveBound:
     """Sound upper bound of ``c . f(x)`` over each box, and a bound on the objective's input gradient.
 
@@ -209,13 +209,16 @@ def objective_upper(
         lower, upper: boxes ``(B, n)`` (already inside the network's domain).
         c: objective coefficients ``(B, m)`` (e.g. +1 to maximise, -1 to minimise a single output).
         alpha_steps: steps of `optimized_slopes` for the backward pass (0: CROWN's adaptive slopes).
+        above: optional ``(B,)``: optimise slopes only where CROWN's bound exceeds it (branch and bound passes
+            the value a box must beat to stay open; below it, a tighter bound changes nothing).
 
     Returns:
         `ObjectiveBound`: the best of the DeepZ, CROWN and interval bounds, widened by the rounding margin;
         ``gradient * width`` is ReluVal's smear and ``attribution`` the relaxation error per input, the two
         sensitivities branch and bound can branch on.
     """
-    return Enclosure(layers, lower, upper, propagate_zonotope(layers, lower, upper)).objective_upper(c, alpha_steps)
+    zp = propagate_zonotope(layers, lower, upper)
+    return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above)
 
 
 @dataclass(frozen=True)
@@ -234,9 +237,9 @@ class Enclosure:
         """`linear_bounds` on this pass's boxes."""
         return _linear_bounds(self)
 
-    def objective_upper(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> ObjectiveBound:
-        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes."""
-        bound, lam, attribution = self._objective(c, alpha_steps, attribute=True)
+    def objective_upper(self, c: Array, alpha_steps: int = ALPHA_STEPS, above=None) -> ObjectiveBound:
+        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``: see there)."""
+        bound, lam, attribution = self._objective(c, alpha_steps, attribute=True, above=above)
         gradient = gradient_bound(self.layers, self.zonotope.preactivations, c)
         return ObjectiveBound(bound, gradient, lam, attribution)
 
@@ -244,14 +247,23 @@ class Enclosure:
         """The sound upper bound of `objective_upper` alone, ``(B,)`` (no gradient bound is computed)."""
         return self._objective(c, alpha_steps)[0]
 
-    def _objective(self, c: Array, alpha_steps: int, attribute: bool = False) -> tuple[Array, ...]:
-        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``[, attribution ``(B, n)``]) for objectives ``c``."""
+    def _objective(self, c: Array, alpha_steps: int, attribute: bool = False, above=None) -> tuple[Array, ...]:
+        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``[, attribution ``(B, n)``]) for objectives ``c``.
+
+        Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None).
+        """
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
-        slopes = optimized_slopes(layers, zp.preactivations, lower, upper, c, alpha_steps) if alpha_steps else None
-        crown, lam, *attribution = backward(
-            layers, zp.preactivations, lower, upper, c, zp.input_radius if attribute else None, slopes
-        )
+        radius = zp.input_radius if attribute else None
+        crown, lam, *attribution = backward(layers, zp.preactivations, lower, upper, c, radius)
+        todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
+        if alpha_steps and todo.size:
+            pre = [(l[todo], u[todo]) for l, u in zp.preactivations]
+            box = lower[todo], upper[todo]
+            slopes = optimized_slopes(layers, pre, *box, c[todo], alpha_steps)
+            tuned = backward(layers, pre, *box, c[todo], None if radius is None else [r[todo] for r in radius], slopes)
+            for whole, part in zip((crown, lam, *attribution), tuned, strict=True):
+                whole[todo] = part
         interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)
@@ -309,9 +321,11 @@ def _linear_bounds(enclosure: Enclosure) -> LinearBounds:
     n = lower.shape[1]
     mid, rad = (lower + upper) / 2, (upper - lower) / 2
     inv = np.where(rad > 0, 1.0 / np.where(rad > 0, rad, 1.0), 0.0)
-    a = np.transpose(zp.generators[:, :n, :] * inv[:, :, None], (0, 2, 1))  # (B, m, n)
+    dims, k = zp.input_dims, zp.input_dims.size
+    a = np.zeros((lower.shape[0], zp.centre.shape[1], n))  # (B, m, n); inputs without a generator are constant
+    a[:, :, dims] = np.transpose(zp.generators[:, :k, :] * inv[:, dims, None], (0, 2, 1))
     centre = zp.centre - np.einsum("bmn,bn->bm", a, mid)
-    error = np.abs(zp.generators[:, n:, :]).sum(axis=1)
+    error = np.abs(zp.generators[:, k:, :]).sum(axis=1)
     size = np.abs(zp.centre) + np.abs(zp.generators).sum(axis=1)
     lo, hi = widen(centre - error - 1e-9 * size, centre + error + 1e-9 * size)
     return LinearBounds(a, lo, a, hi)

@@ -4,10 +4,11 @@ A zonotope is ``{c + G^T e : e in [-1, 1]^g}`` with centre ``c`` ``(B, n)`` and 
 Affine layers map it exactly. An unstable ReLU (``l < 0 < u``) is replaced by the minimal-area parallelogram
 ``y = λ x + μ ± μ`` with ``λ = u / (u - l)``, ``μ = -λ l / 2``: one new generator per unstable neuron.
 
-The first ``n_in`` generators are the input box's own (``x = mid + rad * e[:n_in]``); the rest are error
-terms. Batched over boxes, each box's new error terms are packed into slots ``0..c_b - 1`` of the layer's
-block (``c_b`` its number of unstable neurons), so a layer adds ``max_b c_b`` generators, not one per neuron:
-small boxes have few unstable neurons and stay cheap.
+The first ``n_in`` generators are the input box's own (``x = mid + rad * e[:n_in]``; inputs of zero width in
+every box of a batch get none); the rest are error terms. Batched over boxes, each box's new error terms are
+packed into slots ``0..c_b - 1`` of the layer's block (``c_b`` its number of unstable neurons), so a layer adds
+``max_b c_b`` generators, not one per neuron: small boxes have few unstable neurons and stay cheap. Where a
+batch's boxes use far fewer rows than it holds, it is regrouped (`propagate_zonotope`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ class ZonotopePass:
     Every pre-activation bound is intersected with interval arithmetic run alongside on the tightened
     bounds, so no bound here is looser than `Interval`'s. ``input_radius[k]`` ``(B, n_in, n_k)`` is the part of
     hidden layer ``k``'s radius owed to each input's own generator (what bisecting that input would halve).
+    The first ``len(input_dims)`` generators are those of the inputs ``input_dims`` (inputs of zero width in
+    every box have none); the rest are error terms.
     """
 
     preactivations: list[tuple[Array, Array]]
@@ -34,6 +37,7 @@ class ZonotopePass:
     generators: Array
     interval: tuple[Array, Array]
     input_radius: list[Array]
+    input_dims: Array
 
     def output_bounds(self) -> tuple[Array, Array]:
         radius = np.abs(self.generators).sum(axis=1)
@@ -45,7 +49,7 @@ class ZonotopePass:
 
 REGROUP_BELOW = 0.6
 """A batch is split in two when its boxes use on average less than this share of its generator rows."""
-MIN_GROUP = 8
+MIN_GROUP = 16
 """No group smaller than this is split off."""
 
 
@@ -102,12 +106,17 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array) -> ZonotopePa
     the same, as the rows dropped are zero.
     """
     batch, n = lower.shape
-    generators = np.zeros((n, batch, n))
-    idx = np.arange(n)
-    generators[idx, :, idx] = ((upper - lower) / 2).T
-    state = _Batch((lower + upper) / 2, generators, [], None, lower, upper, n)
-    preactivations, centre, generators, interval, input_radius = _propagate(layers, 0, state)
-    return ZonotopePass(preactivations, centre, np.swapaxes(generators, 0, 1), interval, input_radius)
+    dims = np.flatnonzero((upper > lower).any(axis=0))
+    generators = np.zeros((dims.size, batch, n))
+    generators[np.arange(dims.size), :, dims] = ((upper - lower) / 2)[:, dims].T
+    state = _Batch((lower + upper) / 2, generators, [], None, lower, upper, dims.size)
+    preactivations, centre, generators, interval, radius = _propagate(layers, 0, state)
+    if dims.size < n:  # zero-width inputs owe nothing
+        full = [np.zeros((batch, n, r.shape[2])) for r in radius]
+        for f, r in zip(full, radius, strict=True):
+            f[:, dims] = r
+        radius = full
+    return ZonotopePass(preactivations, centre, np.swapaxes(generators, 0, 1), interval, radius, dims)
 
 
 def _propagate(layers: Layers, first: int, state: _Batch):
@@ -168,22 +177,23 @@ def _split(state: _Batch):
 
 def _join(head: list, head_radius: list, parts: list, batch: int):
     """Reassemble the parts' results in the batch's order, after the layers done on the whole batch."""
-    sel = np.concatenate([s for s, _ in parts])
-    inverse = np.empty(batch, dtype=np.int64)
-    inverse[sel] = np.arange(batch)
+
+    def merged(pieces):
+        out = np.empty((batch,) + pieces[0].shape[1:])
+        for (sel, _), piece in zip(parts, pieces, strict=True):
+            out[sel] = piece
+        return out
+
     results = [r for _, r in parts]
-
-    def stack(arrays):
-        return np.concatenate(arrays)[inverse]
-
     n_hidden = len(results[0][0])
-    tail = [tuple(stack([r[0][j][i] for r in results]) for i in (0, 1)) for j in range(n_hidden)]
-    centre = stack([r[1] for r in results])
-    g = max(r[2].shape[0] for r in results)
-    generators = np.concatenate([np.pad(r[2], ((0, g - r[2].shape[0]), (0, 0), (0, 0))) for r in results], axis=1)
-    interval = tuple(stack([r[3][i] for r in results]) for i in (0, 1))
-    radius = [stack([r[4][j] for r in results]) for j in range(n_hidden)]
-    return head + tail, centre, generators[:, inverse], interval, head_radius + radius
+    tail = [tuple(merged([r[0][j][i] for r in results]) for i in (0, 1)) for j in range(n_hidden)]
+    centre = merged([r[1] for r in results])
+    generators = np.zeros((max(r[2].shape[0] for r in results), batch, centre.shape[1]))
+    for sel, r in parts:
+        generators[: r[2].shape[0], sel] = r[2]
+    interval = tuple(merged([r[3][i] for r in results]) for i in (0, 1))
+    radius = [merged([r[4][j] for r in results]) for j in range(n_hidden)]
+    return head + tail, centre, generators, interval, head_radius + radius
 
 
 def _relu(centre: Array, generators: Array, l: Array, u: Array):

@@ -159,7 +159,7 @@ def maximize(
         by_size = np.argsort(size, kind="stable")
         for s in range(0, lo.shape[0], batch_size):
             e = by_size[s : s + batch_size]
-            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps)
+            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps, best[owner[e]] + tol)
             sensitivity = ob.attribution if branching == "attribution" else ob.gradient * (hi[e] - lo[e])
             ub[e], score[e], direction[e] = ob.bound, sensitivity, ob.direction
         mid = (lo + hi) / 2
