@@ -77,6 +77,7 @@ def main():
     ap.add_argument("--max-splits", type=int, default=1000)
     ap.add_argument("--branching", default="attribution")
     ap.add_argument("--alpha-steps", type=int, default=5)
+    ap.add_argument("--workers", type=int, default=2, help="processes for verigan's run (one BLAS thread each)")
     ap.add_argument("--compare", action="store_true", help="also run CROWN slopes + smear branching on the cells")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -105,14 +106,16 @@ def main():
     )
     engine = dict(max_splits=args.max_splits, branching=args.branching, alpha_steps=args.alpha_steps)
     t0 = time.perf_counter()
-    cb = control_bounds(net, lo, hi, **engine)
+    cb = control_bounds(net, lo, hi, workers=args.workers, **engine)
     t_verigan = time.perf_counter() - t0
     gaps = np.concatenate([cb.gap_min, cb.gap_max])
     report("verigan batched B&B", t_verigan, len(cells), cb.n_splits.ravel(), cb.converged, gaps)
     print(f"  bounds within 1e-2 of the best attained value: {np.mean(gaps <= 1e-2):.1%}")
     if args.compare:
         t0 = time.perf_counter()
-        old = control_bounds(net, lo, hi, max_splits=args.max_splits, branching="sensitivity", alpha_steps=0)
+        old = control_bounds(
+            net, lo, hi, max_splits=args.max_splits, branching="sensitivity", alpha_steps=0, workers=args.workers
+        )
         t_old = time.perf_counter() - t0
         old_gaps = np.concatenate([old.gap_min, old.gap_max])
         report(

@@ -122,6 +122,14 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
     show_default=True,
     help="Sub-boxes each bound's search bisects per round (1: best-first).",
 )
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Processes, each with one BLAS thread, working on chunks of --chunk cells.",
+)
+@click.option("--chunk", type=click.IntRange(min=1), default=256, show_default=True, help="Cells per job (--workers).")
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="bounds.npz")
 def cli(
     network,
@@ -143,6 +151,8 @@ def cli(
     alpha_steps,
     batch_size,
     splits_per_round,
+    workers,
+    chunk,
     out,
 ):
     """Certified per-cell control bounds [φ_min, φ_max] over a (p, θ) grid × latent box.
@@ -268,10 +278,7 @@ def cli(
                     save()
                     last_save[0] = time.monotonic()
 
-            control_bounds(
-                net,
-                lo,
-                hi,
+            engine = dict(
                 latent_bound=latent_bound,
                 tol=tol,
                 max_splits=max_splits,
@@ -279,9 +286,11 @@ def cli(
                 alpha_steps=alpha_steps,
                 batch_size=batch_size,
                 splits_per_round=splits_per_round,
-                progress=progress,
             )
-        save()
+            try:
+                control_bounds(net, lo, hi, progress=progress, workers=workers, chunk=chunk, **engine)
+            finally:
+                save()  # an interrupted run keeps every cell finished so far
         elapsed = time.monotonic() - start
         click.echo(f"computed {len(todo)} cells in {elapsed:.1f} s ({len(todo) / elapsed:.2f} cells/s)", err=True)
     done = wanted & np.isfinite(state["phi_min"])

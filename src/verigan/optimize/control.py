@@ -59,6 +59,8 @@ def control_bounds(
     max_active: int = 1024,
     splits_per_round: int | None = 1,
     progress: Callable[[IntArray, ControlBounds], None] | None = None,
+    workers: int = 1,
+    chunk: int = 256,
 ) -> ControlBounds:
     """Certified ``[min, max]`` of φ over each cell, by batched branch and bound.
 
@@ -69,6 +71,10 @@ def control_bounds(
         tol, max_splits, branching, alpha_steps, batch_size, max_active, splits_per_round: as in `maximize`,
             per bound.
         progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
+        workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits),
+            working on ``chunk`` cells at a time (fewer if that leaves a worker idle). With a fixed
+            ``splits_per_round`` a cell's search does not depend on what runs beside it, so the results are
+            those of one process.
 
     Returns:
         `ControlBounds` for every cell.
@@ -78,6 +84,18 @@ def control_bounds(
             f"the control network must map (z1, z2, p, θ) to φ: got {network.n_inputs} inputs and "
             f"{network.n_outputs} outputs (give the control-law coefficients to fold two outputs into φ)"
         )
+    if workers > 1:
+        engine = dict(
+            latent_bound=latent_bound,
+            tol=tol,
+            max_splits=max_splits,
+            branching=branching,
+            alpha_steps=alpha_steps,
+            batch_size=batch_size,
+            max_active=max_active,
+            splits_per_round=splits_per_round,
+        )
+        return _in_processes(network, state_lower, state_upper, engine, workers, chunk, progress)
     lo, hi = cell_boxes(state_lower, state_upper, latent_bound)
     n_cells = lo.shape[0]
     # problems 2i: minimise (maximise -φ), 2i + 1: maximise φ, so a cell's two bounds run side by side
@@ -139,4 +157,42 @@ def _assemble(cells: IntArray, halves: dict[int, tuple], tol: float) -> ControlB
         argmin=np.array(lo_point),
         argmax=np.array(hi_point),
         n_splits=np.stack([np.array(lo_splits), np.array(hi_splits)], axis=1),
+    )
+
+
+def _chunk_job(args) -> ControlBounds:
+    network, lower, upper, engine = args
+    return control_bounds(network, lower, upper, **engine)
+
+
+def _in_processes(network, state_lower, state_upper, engine, workers, chunk, progress) -> ControlBounds:
+    """`control_bounds` on chunks of cells in ``workers`` spawned processes, assembled in order."""
+    import concurrent.futures as cf
+    import multiprocessing
+    import os
+
+    if chunk < 1:
+        raise InputError(f"chunk must be >= 1, got {chunk}")
+    state_lower, state_upper = np.asarray(state_lower, dtype=np.float64), np.asarray(state_upper, dtype=np.float64)
+    cell_boxes(state_lower, state_upper, engine["latent_bound"])  # validate here, not in a worker
+    n = state_lower.shape[0]
+    chunk = min(chunk, -(-n // workers))  # every worker gets work
+    spans = [np.arange(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
+    parts: dict[int, ControlBounds] = {}
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {
+            pool.submit(_chunk_job, (network, state_lower[sp], state_upper[sp], engine)): k
+            for k, sp in enumerate(spans)
+        }
+        for fut in cf.as_completed(futures):
+            k = futures[fut]
+            parts[k] = fut.result()
+            if progress is not None:
+                progress(spans[k], parts[k])
+    ordered = [parts[k] for k in range(len(spans))]
+    return ControlBounds(
+        *(np.concatenate([getattr(p, f) for p in ordered]) for f in ControlBounds.__dataclass_fields__)
     )
