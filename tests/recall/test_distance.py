@@ -169,3 +169,23 @@ def test_with_and_without_the_projection_bound(rng):
     assert np.all(d.lower <= dense) and np.all(d.lower <= d.upper)
     assert d.converged.all()
     assert np.all(d.lower <= plain.upper) and np.all(plain.lower <= d.upper)
+
+
+def test_chunks_in_workers_give_the_results_of_chunks_in_order(rng):
+    g, images, states = _problem(rng, n_images=7)
+    opts = dict(latent_lower=LOW, latent_upper=HIGH, tol=1e-3, max_splits=200, chunk=3)
+    seen = []
+    one = certified_distance(g, images, states, progress=lambda done, total: seen.append((done, total)), **opts)
+    two = certified_distance(g, images, states, workers=2, **opts)
+    assert seen[-1] == (7, 7)
+    for field in ("lower", "upper", "z_best", "splits", "converged"):
+        np.testing.assert_allclose(getattr(one, field), getattr(two, field), rtol=0, atol=1e-12, err_msg=field)
+    # each chunk is the search of those images alone
+    alone = certified_distance(
+        g, images[3:6], states[3:6], latent_lower=LOW, latent_upper=HIGH, tol=1e-3, max_splits=200
+    )
+    np.testing.assert_allclose(one.lower[3:6], alone.lower, rtol=0, atol=1e-12)
+    with pytest.raises(InputError, match="workers"):
+        certified_distance(g, images, states, workers=0, **opts)
+    with pytest.raises(InputError, match="default bound"):
+        certified_distance(g, images, states, workers=2, linear_bounds=lambda lo, hi: None, **opts)

@@ -98,6 +98,16 @@ def read_data(path: Path) -> tuple[np.ndarray, np.ndarray]:
 @click.option("--image-scale", type=float, default=0.5, show_default=True, help="Image = scale · G + shift.")
 @click.option("--image-shift", type=float, default=0.5, show_default=True)
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write the PNG figures.")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Processes for the certified distances (the results do not depend on it).",
+)
+@click.option(
+    "--chunk", type=click.IntRange(min=1), default=250, show_default=True, help="Images per independent search."
+)
 @network_conventions
 def cli(
     generator,
@@ -113,6 +123,8 @@ def cli(
     image_scale,
     image_shift,
     figures,
+    workers,
+    chunk,
     nnet_normalization,
     input_scale,
 ):
@@ -154,6 +166,8 @@ def cli(
                 tol=tol,
                 max_splits=max_splits,
                 progress=progress,
+                chunk=chunk,
+                workers=workers,
             )
         timings[key] = time.perf_counter() - start
         sampled[key] = sampled_distance(net, images, states[:, :2], latent_lower=lo, latent_upper=hi, samples=samples)
@@ -163,6 +177,7 @@ def cli(
         latent_bound=latent_bound,
         tol=tol,
         max_splits=max_splits,
+        chunk=chunk,
         state_radius=state_radius,
         samples=sampled["generator"].samples,
         image_scale=image_scale,

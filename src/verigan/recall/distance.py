@@ -215,6 +215,8 @@ def certified_distance(
     objective_upper: Callable | None = None,
     projection: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    chunk: int | None = None,
+    workers: int = 1,
 ) -> Distances:
     """Certified ``[lower, upper]`` of ``min_{z ∈ latent box} ‖G(z, s_i) − o_i‖₂`` per image, batched B&B.
 
@@ -226,7 +228,8 @@ def certified_distance(
         tol: target gap ``upper − lower`` per image.
         max_splits: budget of sub-box splits per image; an image that spends it is reported unconverged.
         initial_grid: each image's latent box starts cut into ``initial_grid^n_latent`` sub-boxes.
-        boxes_per_image: sub-boxes split per image and round (best first); max_batch: boxes bounded per call.
+        boxes_per_image: sub-boxes split per image and round (best first); max_batch: sub-boxes bounded per
+            round in all (in size-sorted calls of `BOXES_PER_CALL`).
         newton_steps: projected Newton steps per sub-box (quality of x̄, never soundness).
         linear_bounds: ``(lower, upper) -> (A_lower, b_lower, A_upper, b_upper)`` sound affine bounds of G on
             boxes ``(B, n)``; default `verigan.bounds.linear_bounds` of the generator.
@@ -234,7 +237,11 @@ def certified_distance(
             ``c·G(x)``, for the projection bound (used when given).
         projection: add the projection bound with `verigan.bounds.objective_upper` (CROWN backward). It
             doubles the cost per sub-box and more than halves the splits (published generator, renders).
-        progress: called as ``progress(settled, N)`` after each round.
+        progress: called as ``progress(settled, N)`` after each round (each chunk, with ``chunk``).
+        chunk: images per independent search (default: all in one). Results depend on the chunking, never on
+            ``workers``.
+        workers: processes working on the chunks (each with one BLAS thread; needs the default bound
+            functions, and ``chunk`` defaults to 250 with more than one).
 
     Returns:
         `Distances`. Why sound: every sub-box's lower bound is a float64-safe lower bound of f over the box
@@ -242,6 +249,26 @@ def certified_distance(
         only when its lower bound is at least the image's upper bound.
     """
     images, states, lat_lo, lat_hi = _check(generator, images, states, latent_lower, latent_upper)
+    if workers < 1 or (chunk is not None and chunk < 1):
+        raise InputError("`workers` and `chunk` must be at least 1")
+    if workers > 1 or (chunk is not None and chunk < images.shape[0]):
+        if workers > 1 and (linear_bounds is not None or objective_upper is not None):
+            raise InputError("`workers` > 1 needs the default bound functions (custom ones cannot be sent)")
+        options = dict(
+            latent_lower=lat_lo,
+            latent_upper=lat_hi,
+            state_radius=state_radius,
+            tol=tol,
+            max_splits=max_splits,
+            initial_grid=initial_grid,
+            boxes_per_image=boxes_per_image,
+            max_batch=max_batch,
+            newton_steps=newton_steps,
+            linear_bounds=linear_bounds,
+            objective_upper=objective_upper,
+            projection=projection,
+        )
+        return _in_chunks(generator, images, states, options, chunk or 250, workers, progress)
     if not (tol > 0 and np.isfinite(tol)):
         raise InputError(f"`tol` must be positive, got {tol!r}")
     if max_splits < 0 or initial_grid < 1 or boxes_per_image < 1 or max_batch < 2:
@@ -340,6 +367,45 @@ def certified_distance(
         converged=upper - lower <= tol,
         splits=splits,
         tol=float(tol),
+    )
+
+
+def _chunk_job(args) -> Distances:
+    generator, images, states, options = args
+    return certified_distance(generator, images, states, **options)
+
+
+def _in_chunks(generator, images, states, options, chunk, workers, progress) -> Distances:
+    """`certified_distance` on chunks of ``chunk`` images, in order or in ``workers`` spawned processes."""
+    n = images.shape[0]
+    spans = [slice(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+    jobs = [(generator, images[sp], states[sp], options) for sp in spans]
+    say = progress or (lambda done, total: None)
+    parts: dict[int, Distances] = {}
+    if workers == 1:
+        for k, job in enumerate(jobs):
+            parts[k] = _chunk_job(job)
+            say(spans[k].stop, n)
+    else:
+        import concurrent.futures as cf
+        import multiprocessing
+        import os
+
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
+        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_chunk_job, job): k for k, job in enumerate(jobs)}
+            for fut in cf.as_completed(futures):
+                parts[futures[fut]] = fut.result()
+                say(sum(spans[k].stop - spans[k].start for k in parts), n)
+    ordered = [parts[k] for k in range(len(spans))]
+    return Distances(
+        lower=np.concatenate([d.lower for d in ordered]),
+        upper=np.concatenate([d.upper for d in ordered]),
+        z_best=np.concatenate([d.z_best for d in ordered]),
+        converged=np.concatenate([d.converged for d in ordered]),
+        splits=np.concatenate([d.splits for d in ordered]),
+        tol=ordered[0].tol,
     )
 
 
