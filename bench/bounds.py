@@ -144,6 +144,12 @@ def main():
         report("paper rules, serial DeepZ", t_base, nb, splits, conv, base_gaps)
         sub = np.concatenate([cb.gap_min[:nb], cb.gap_max[:nb]])
         print(f"speed ratio (same {nb} cells, per cell): {(t_base / nb) / (t_verigan / len(cells)):.1f}x")
+        paper_min, paper_max = np.array([o[1] for o in out[0::2]]), np.array([o[1] for o in out[1::2]])
+        looser = np.concatenate([paper_min - cb.phi_min[:nb], cb.phi_max[:nb] - paper_max])
+        print(
+            f"  verigan looser than the paper's rules: max {looser.max():.2e} deg, {np.sum(looser > 1e-4)} of "
+            f"{looser.size} bounds by more than 1e-4; tighter by median {np.median(-looser):.3f} deg"
+        )
         both = np.mean(cb.converged[:nb])
         print(f"  verigan on those cells: both converged {both:.1%}, median gap {np.median(sub):.2e}")
 
