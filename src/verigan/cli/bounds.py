@@ -278,17 +278,22 @@ def cli(
                     save()
                     last_save[0] = time.monotonic()
 
-            engine = dict(
-                latent_bound=latent_bound,
-                tol=tol,
-                max_splits=max_splits,
-                branching=branching,
-                alpha_steps=alpha_steps,
-                batch_size=batch_size,
-                splits_per_round=splits_per_round,
-            )
             try:
-                control_bounds(net, lo, hi, progress=progress, workers=workers, chunk=chunk, **engine)
+                control_bounds(
+                    net,
+                    lo,
+                    hi,
+                    latent_bound=latent_bound,
+                    tol=tol,
+                    max_splits=max_splits,
+                    branching=branching,
+                    alpha_steps=alpha_steps,
+                    batch_size=batch_size,
+                    splits_per_round=splits_per_round,
+                    progress=progress,
+                    workers=workers,
+                    chunk=chunk,
+                )
             finally:
                 save()  # an interrupted run keeps every cell finished so far
         elapsed = time.monotonic() - start

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verigan._errors import InputError
+from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.networks.network import Network
@@ -74,7 +75,7 @@ def control_bounds(
         workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits),
             working on ``chunk`` cells at a time (fewer if that leaves a worker idle). With a fixed
             ``splits_per_round`` a cell's search does not depend on what runs beside it, so the results are
-            those of one process.
+            those of one process (to float rounding, which the batch's composition can move).
 
     Returns:
         `ControlBounds` for every cell.
@@ -84,17 +85,17 @@ def control_bounds(
             f"the control network must map (z1, z2, p, θ) to φ: got {network.n_inputs} inputs and "
             f"{network.n_outputs} outputs (give the control-law coefficients to fold two outputs into φ)"
         )
+    search = dict(
+        tol=tol,
+        max_splits=max_splits,
+        branching=branching,
+        alpha_steps=alpha_steps,
+        batch_size=batch_size,
+        max_active=max_active,
+        splits_per_round=splits_per_round,
+    )
     if workers > 1:
-        engine = dict(
-            latent_bound=latent_bound,
-            tol=tol,
-            max_splits=max_splits,
-            branching=branching,
-            alpha_steps=alpha_steps,
-            batch_size=batch_size,
-            max_active=max_active,
-            splits_per_round=splits_per_round,
-        )
+        engine = dict(search, latent_bound=latent_bound)
         return _in_processes(network, state_lower, state_upper, engine, workers, chunk, progress)
     lo, hi = cell_boxes(state_lower, state_upper, latent_bound)
     n_cells = lo.shape[0]
@@ -119,20 +120,7 @@ def control_bounds(
                 for cell in cells:
                     del half[2 * cell], half[2 * cell + 1]
 
-    result = maximize(
-        network,
-        lo2,
-        hi2,
-        c,
-        tol=tol,
-        max_splits=max_splits,
-        branching=branching,
-        alpha_steps=alpha_steps,
-        batch_size=batch_size,
-        max_active=max_active,
-        splits_per_round=splits_per_round,
-        on_finish=on_finish,
-    )
+    result = maximize(network, lo2, hi2, c, on_finish=on_finish, **search)
     everything = {
         int(i): (result.value[j], result.bound[j], result.point[j], result.n_splits[j])
         for j, i in enumerate(result.index)
@@ -167,10 +155,6 @@ def _chunk_job(args) -> ControlBounds:
 
 def _in_processes(network, state_lower, state_upper, engine, workers, chunk, progress) -> ControlBounds:
     """`control_bounds` on chunks of cells in ``workers`` spawned processes, assembled in order."""
-    import concurrent.futures as cf
-    import multiprocessing
-    import os
-
     if chunk < 1:
         raise InputError(f"chunk must be >= 1, got {chunk}")
     state_lower, state_upper = np.asarray(state_lower, dtype=np.float64), np.asarray(state_upper, dtype=np.float64)
@@ -178,20 +162,12 @@ def _in_processes(network, state_lower, state_upper, engine, workers, chunk, pro
     n = state_lower.shape[0]
     chunk = min(chunk, -(-n // workers))  # every worker gets work
     spans = [np.arange(a, min(a + chunk, n)) for a in range(0, n, chunk)]
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
     parts: dict[int, ControlBounds] = {}
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {
-            pool.submit(_chunk_job, (network, state_lower[sp], state_upper[sp], engine)): k
-            for k, sp in enumerate(spans)
-        }
-        for fut in cf.as_completed(futures):
-            k = futures[fut]
-            parts[k] = fut.result()
-            if progress is not None:
-                progress(spans[k], parts[k])
+    jobs = [(network, state_lower[sp], state_upper[sp], engine) for sp in spans]
+    for k, part in in_processes(_chunk_job, jobs, workers):
+        parts[k] = part
+        if progress is not None:
+            progress(spans[k], part)
     ordered = [parts[k] for k in range(len(spans))]
     return ControlBounds(
         *(np.concatenate([getattr(p, f) for p in ordered]) for f in ControlBounds.__dataclass_fields__)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from verigan._errors import InputError, ProblemError, StoreError, VeriganError
+from verigan._parallel import in_processes
 from verigan.networks.network import Network
 from verigan.pipeline.problem import Problem, Settings, load_dynamics
 from verigan.pipeline.store import Store, key_of, write_bytes_atomic, write_npz_atomic
@@ -256,20 +257,12 @@ def compute_bounds(
     if todo and ray_address is not None:
         _ray_bounds(problem, control, lower, upper, todo, ray_address, finished, counter, n, progress)
     elif todo and workers > 1:
-        import concurrent.futures as cf
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {
-                pool.submit(_chunk_job, (control, lower[sl], upper[sl], s, problem.latent_bound)): (i, sl)
-                for i, sl in todo
-            }
-            for fut in cf.as_completed(futures):
-                i, sl = futures[fut]
-                finished(i, fut.result())
-                counter[0] += sl.stop - sl.start
-                progress("bounds", counter[0], n)
+        jobs = [(control, lower[sl], upper[sl], s, problem.latent_bound) for _, sl in todo]
+        for k, arrays in in_processes(_chunk_job, jobs, workers):
+            i, sl = todo[k]
+            finished(i, arrays)
+            counter[0] += sl.stop - sl.start
+            progress("bounds", counter[0], n)
     else:
         for i, sl in todo:
             base = counter[0]

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verigan._errors import InputError
+from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.networks.network import Network
 
@@ -382,22 +383,9 @@ def _in_chunks(generator, images, states, options, chunk, workers, progress) -> 
     jobs = [(generator, images[sp], states[sp], options) for sp in spans]
     say = progress or (lambda done, total: None)
     parts: dict[int, Distances] = {}
-    if workers == 1:
-        for k, job in enumerate(jobs):
-            parts[k] = _chunk_job(job)
-            say(spans[k].stop, n)
-    else:
-        import concurrent.futures as cf
-        import multiprocessing
-        import os
-
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
-        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_chunk_job, job): k for k, job in enumerate(jobs)}
-            for fut in cf.as_completed(futures):
-                parts[futures[fut]] = fut.result()
-                say(sum(spans[k].stop - spans[k].start for k in parts), n)
+    for k, part in in_processes(_chunk_job, jobs, workers):
+        parts[k] = part
+        say(sum(spans[j].stop - spans[j].start for j in parts), n)
     ordered = [parts[k] for k in range(len(spans))]
     return Distances(
         lower=np.concatenate([d.lower for d in ordered]),
