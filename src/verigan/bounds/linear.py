@@ -48,6 +48,47 @@ def _per_objective(x: Array, q: int) -> Array:
     return x if q == 1 else np.repeat(x, q, axis=0)
 
 
+@dataclass(frozen=True)
+class _Rows:
+    """The backward pass's inputs with one row per (box, objective), so every product is one matrix product."""
+
+    top: Array
+    bounds: list
+    relaxations: list
+    unstable: list
+    mid: Array
+    rad: Array
+
+    @classmethod
+    def of(cls, preactivations, lower: Array, upper: Array, c: Array) -> _Rows:
+        q = c.shape[1]
+        bounds = [tuple(_per_objective(x, q) for x in lu) for lu in preactivations]
+        return cls(
+            c.reshape(c.shape[0] * q, -1),
+            bounds,
+            [relaxation(l, u) for l, u in bounds],
+            [(l < 0) & (u > 0) for l, u in bounds],
+            _per_objective((lower + upper) / 2, q),
+            _per_objective((upper - lower) / 2, q),
+        )
+
+    def recursion(self, layers: Layers, slopes: list):
+        """CROWN's recursion with these lower slopes: the bound per row, the coefficients on each hidden
+        layer's outputs, and the linear map on ``x``."""
+        constant = self.top @ layers.biases[-1]
+        lam = self.top @ layers.weights[-1]
+        tape = [None] * len(slopes)
+        for k in range(len(slopes) - 1, -1, -1):
+            r = self.relaxations[k]
+            tape[k] = lam
+            pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
+            constant = constant + (pos * r.upper_offset).sum(axis=1)
+            lam = pos * r.upper_slope + neg * slopes[k]
+            constant = constant + lam @ layers.biases[k]
+            lam = lam @ layers.weights[k]
+        return constant + (lam * self.mid).sum(axis=1) + (np.abs(lam) * self.rad).sum(axis=1), tape, lam
+
+
 def backward(
     layers: Layers, preactivations, lower: Array, upper: Array, c: Array, input_radius=None, lower_slopes=None
 ):
@@ -70,34 +111,25 @@ def backward(
     """
     batch, q, _ = c.shape
     n = lower.shape[1]
-    lam = c.reshape(batch * q, -1)  # one row per (box, objective): every product below is one matrix product
-    constant = lam @ layers.biases[-1]
-    lam = lam @ layers.weights[-1]
-    attribution = None if input_radius is None else np.zeros((batch, q, n))
-    for k in range(len(layers.weights) - 2, -1, -1):
-        l, u = (_per_objective(x, q) for x in preactivations[k])
-        r = relaxation(l, u)
-        unstable = (l < 0) & (u > 0)
-        a = (
-            r.lower_slope
-            if lower_slopes is None
-            else np.where(unstable, lower_slopes[k].reshape(l.shape), r.lower_slope)
-        )
-        pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
-        if attribution is not None:
-            # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1 - a) u, -a l)
-            lower_gap = np.where(unstable, np.maximum((1 - a) * u, -a * l), 0.0)
-            error = (pos * r.upper_offset - neg * lower_gap).reshape(batch, q, -1)
-            share = input_radius[k] / np.maximum(input_radius[k].sum(axis=1, keepdims=True), 1e-300)
-            attribution += error @ np.swapaxes(share, 1, 2)
-        constant = constant + (pos * r.upper_offset).sum(axis=1)
-        lam = pos * r.upper_slope + neg * a
-        constant = constant + lam @ layers.biases[k]
-        lam = lam @ layers.weights[k]
-    mid, rad = _per_objective((lower + upper) / 2, q), _per_objective((upper - lower) / 2, q)
-    bound = (constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1)).reshape(batch, q)
-    lam = lam.reshape(batch, q, n)
-    return (bound, lam) if attribution is None else (bound, lam, attribution)
+    rows = _Rows.of(preactivations, lower, upper, c)
+    slopes = [r.lower_slope for r in rows.relaxations]
+    if lower_slopes is not None:
+        slopes = [
+            np.where(m, t.reshape(m.shape), a) for m, t, a in zip(rows.unstable, lower_slopes, slopes, strict=True)
+        ]
+    bound, tape, lam = rows.recursion(layers, slopes)
+    bound, lam = bound.reshape(batch, q), lam.reshape(batch, q, n)
+    if input_radius is None:
+        return bound, lam
+    attribution = np.zeros((batch, q, n))
+    for k, lam_k in enumerate(tape):
+        (l, u), r, m, a = rows.bounds[k], rows.relaxations[k], rows.unstable[k], slopes[k]
+        # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1 - a) u, -a l)
+        lower_gap = np.where(m, np.maximum((1 - a) * u, -a * l), 0.0)
+        error = (np.maximum(lam_k, 0) * r.upper_offset - np.minimum(lam_k, 0) * lower_gap).reshape(batch, q, -1)
+        share = input_radius[k] / np.maximum(input_radius[k].sum(axis=1, keepdims=True), 1e-300)
+        attribution += error @ np.swapaxes(share, 1, 2)
+    return bound, lam, attribution
 
 
 ALPHA_STEPS = 5
@@ -117,43 +149,23 @@ def optimized_slopes(
     is never looser than CROWN's. Every slope in [0, 1] is sound: this changes only how tight the bound is.
     """
     batch, q, _ = c.shape
-    n_hidden = len(layers.weights) - 1
-    pre = [tuple(_per_objective(x, q) for x in lu) for lu in preactivations]
-    relaxations = [relaxation(l, u) for l, u in pre]
-    unstable = [(l < 0) & (u > 0) for l, u in pre]
-    mid, rad = _per_objective((lower + upper) / 2, q), _per_objective((upper - lower) / 2, q)
-    top = c.reshape(batch * q, -1)
-
-    def bound_of(slopes):
-        """The bound for these slopes, the coefficients on each hidden layer's outputs, and on ``x``."""
-        constant = top @ layers.biases[-1]
-        lam = top @ layers.weights[-1]
-        tape = [None] * n_hidden
-        for k in range(n_hidden - 1, -1, -1):
-            r = relaxations[k]
-            tape[k] = lam
-            pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
-            constant = constant + (pos * r.upper_offset).sum(axis=1)
-            lam = pos * r.upper_slope + neg * slopes[k]
-            constant = constant + lam @ layers.biases[k]
-            lam = lam @ layers.weights[k]
-        return constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1), tape, lam
-
+    rows = _Rows.of(preactivations, lower, upper, c)
+    relaxations, unstable = rows.relaxations, rows.unstable
     best = [r.lower_slope for r in relaxations]
-    best_bound = bound_of(best)[0]
+    best_bound = rows.recursion(layers, best)[0]
     slopes = [np.where(m, r.upper_slope, r.lower_slope) for m, r in zip(unstable, relaxations, strict=True)]
     first = [np.zeros_like(x) for x in slopes]
     second = [np.zeros_like(x) for x in slopes]
     for step in range(steps + 1):
-        bound, tape, lam = bound_of(slopes)
+        bound, tape, lam = rows.recursion(layers, slopes)
         better = bound < best_bound
         best_bound = np.where(better, bound, best_bound)
         best = [np.where(better[:, None], x, b) for x, b in zip(slopes, best, strict=True)]
         if step == steps:
             break
         # reverse: d bound / d slopes, from the input side up
-        grad = mid + np.sign(lam) * rad
-        for k in range(n_hidden):
+        grad = rows.mid + np.sign(lam) * rows.rad
+        for k in range(len(slopes)):
             r, lam_k = relaxations[k], tape[k]
             g_pre = grad @ layers.transposed[k] + layers.biases[k]
             g_slope = np.where(unstable[k] & (lam_k < 0), g_pre * lam_k, 0.0)
