@@ -96,6 +96,16 @@ def check_boxes(network: Network, lower, upper) -> tuple[Array, Array]:
     return network.restrict_box(lower, upper)
 
 
+def similar_sizes(lower: Array, upper: Array, size: int, scale: Array | None = None) -> list:
+    """Index arrays of at most ``size`` boxes each, boxes sorted by log-volume (widths relative to ``scale``
+    ``(B, n)`` when given): a batched bound call costs as much as its box with the most unstable neurons, so
+    calls of similar boxes waste less."""
+    width = np.maximum(upper - lower, 1e-300)
+    volume = np.log(width if scale is None else width / scale).sum(axis=1)
+    order = np.argsort(volume, kind="stable")
+    return [order[s : s + size] for s in range(0, order.size, size)]
+
+
 def output_bounds(network: Network, lower, upper, domain: Domain | None = None) -> Bounds:
     """Sound elementwise bounds of ``network`` over each input box.
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
-from verigan.bounds.base import Layers, check_boxes
+from verigan.bounds.base import Layers, check_boxes, similar_sizes
 from verigan.bounds.linear import ALPHA_STEPS, objective_upper
 from verigan.networks.network import Network
 
@@ -155,10 +155,7 @@ def maximize(
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
         direction = np.empty_like(lo)
-        size = np.log(np.maximum(hi - lo, 1e-300) / root_width[owner]).sum(axis=1)
-        by_size = np.argsort(size, kind="stable")
-        for s in range(0, lo.shape[0], batch_size):
-            e = by_size[s : s + batch_size]
+        for e in similar_sizes(lo, hi, batch_size, root_width[owner]):
             ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps, best[owner[e]] + tol)
             sensitivity = ob.attribution if branching == "attribution" else ob.gradient * (hi[e] - lo[e])
             ub[e], score[e], direction[e] = ob.bound, sensitivity, ob.direction

@@ -37,6 +37,7 @@ import numpy as np
 from verigan._errors import InputError
 from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
+from verigan.bounds.base import similar_sizes
 from verigan.networks.network import Network
 
 _EPS = np.finfo(np.float64).eps
@@ -308,10 +309,7 @@ def certified_distance(
         neurons.
         """
         lb = np.empty(len(owner))
-        size = np.log(np.maximum(hi[:, :n_lat] - lo[:, :n_lat], 1e-300)).sum(axis=1)
-        by_size = np.argsort(size, kind="stable")
-        for start in range(0, len(owner), BOXES_PER_CALL):
-            sl = by_size[start : start + BOXES_PER_CALL]
+        for sl in similar_sizes(lo[:, :n_lat], hi[:, :n_lat], BOXES_PER_CALL):
             lb[sl], xbar, d = _box_lower_bounds(
                 enclose,
                 project,
