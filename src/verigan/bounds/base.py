@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -54,6 +55,16 @@ class Layers:
             fused.biases,
             tuple(np.abs(w) for w in fused.weights),
             tuple(np.ascontiguousarray(w.T) for w in fused.weights),
+        )
+
+    @cached_property
+    def single(self) -> Layers:
+        """The same layers in float32, for searches whose result is re-checked in float64 (never for bounds)."""
+        return Layers(
+            *(
+                tuple(a.astype(np.float32) for a in part)
+                for part in (self.weights, self.biases, self.abs_weights, self.transposed)
+            )
         )
 
     @property

@@ -35,11 +35,12 @@ class Relaxation:
 
 def relaxation(l: Array, u: Array) -> Relaxation:
     """The triangle upper line and the adaptive lower line for pre-activation bounds ``[l, u]``."""
-    active = l >= 0
-    unstable = (l < 0) & (u > 0)
-    s = np.where(unstable, u / np.where(unstable, u - l, 1.0), active.astype(np.float64))
-    t = np.where(unstable, -s * l, 0.0)
-    a = np.where(unstable, (u >= -l).astype(np.float64), active.astype(np.float64))
+    active = (l >= 0).astype(l.dtype)
+    unstable = ((l < 0) & (u > 0)).astype(l.dtype)
+    # arithmetic on 0/1 masks, not np.where: several times faster on these arrays, and exactly the same values
+    s = (u * unstable) / ((u - l) * unstable + (1 - unstable)) + active
+    t = -s * l * unstable
+    a = (u >= -l) * unstable + active
     return Relaxation(s, t, a)
 
 
@@ -52,6 +53,7 @@ def _per_objective(x: Array, q: int) -> Array:
 class _Rows:
     """The backward pass's inputs with one row per (box, objective), so every product is one matrix product."""
 
+    q: int
     top: Array
     bounds: list
     relaxations: list
@@ -64,12 +66,42 @@ class _Rows:
         q = c.shape[1]
         bounds = [tuple(_per_objective(x, q) for x in lu) for lu in preactivations]
         return cls(
+            q,
             c.reshape(c.shape[0] * q, -1),
             bounds,
             [relaxation(l, u) for l, u in bounds],
             [(l < 0) & (u > 0) for l, u in bounds],
             _per_objective((lower + upper) / 2, q),
             _per_objective((upper - lower) / 2, q),
+        )
+
+    def boxes(self, index: Array) -> _Rows:
+        """The rows of boxes ``index`` only."""
+        i = (index[:, None] * self.q + np.arange(self.q)).ravel()
+        return _Rows(
+            self.q,
+            self.top[i],
+            [(l[i], u[i]) for l, u in self.bounds],
+            [Relaxation(r.upper_slope[i], r.upper_offset[i], r.lower_slope[i]) for r in self.relaxations],
+            [m[i] for m in self.unstable],
+            self.mid[i],
+            self.rad[i],
+        )
+
+    def single(self) -> _Rows:
+        """These rows in float32 (the relaxations rounded from float64's, the unstable sets kept)."""
+        f32 = np.float32
+        return _Rows(
+            self.q,
+            self.top.astype(f32),
+            [(l.astype(f32), u.astype(f32)) for l, u in self.bounds],
+            [
+                Relaxation(*(x.astype(f32) for x in (r.upper_slope, r.upper_offset, r.lower_slope)))
+                for r in self.relaxations
+            ],
+            self.unstable,
+            self.mid.astype(f32),
+            self.rad.astype(f32),
         )
 
     def recursion(self, layers: Layers, slopes: list):
@@ -87,6 +119,65 @@ class _Rows:
             constant = constant + lam @ layers.biases[k]
             lam = lam @ layers.weights[k]
         return constant + (lam * self.mid).sum(axis=1) + (np.abs(lam) * self.rad).sum(axis=1), tape, lam
+
+    def backward(self, layers: Layers, input_radius=None, lower_slopes=None):
+        """`backward` on these rows (``lower_slopes`` one ``(rows, n_k)`` array per layer)."""
+        batch, q = self.top.shape[0] // self.q, self.q
+        n = self.mid.shape[1]
+        slopes = [r.lower_slope for r in self.relaxations]
+        if lower_slopes is not None:
+            slopes = [
+                np.where(m, t.reshape(m.shape), a) for m, t, a in zip(self.unstable, lower_slopes, slopes, strict=True)
+            ]
+        bound, tape, lam = self.recursion(layers, slopes)
+        bound, lam = bound.reshape(batch, q), lam.reshape(batch, q, n)
+        if input_radius is None:
+            return bound, lam
+        attribution = np.zeros((batch, q, n))
+        for k, lam_k in enumerate(tape):
+            (l, u), r, m, a = self.bounds[k], self.relaxations[k], self.unstable[k], slopes[k]
+            # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1-a) u, -a l)
+            lower_gap = np.maximum((1 - a) * u, -a * l) * m
+            error = (np.maximum(lam_k, 0) * r.upper_offset - np.minimum(lam_k, 0) * lower_gap).reshape(batch, q, -1)
+            share = input_radius[k] / np.maximum(input_radius[k].sum(axis=1, keepdims=True), 1e-300)
+            attribution += error @ np.swapaxes(share, 1, 2)
+        return bound, lam, attribution
+
+    def search_slopes(self, layers: Layers, steps: int) -> list[Array]:
+        """The best lower slopes projected Adam finds in ``steps`` steps, in float32, per layer ``(rows, n_k)``
+        (as float64, in [0, 1]; not yet compared with CROWN's adaptive ones in float64)."""
+        rows, single = self.single(), layers.single
+        relaxations = rows.relaxations
+        unstable = [m.astype(np.float32) for m in rows.unstable]
+        best = [r.lower_slope.copy() for r in relaxations]
+        best_bound = rows.recursion(single, best)[0]
+        slopes = [
+            r.lower_slope + m * (r.upper_slope - r.lower_slope) for m, r in zip(unstable, relaxations, strict=True)
+        ]
+        first = [np.zeros_like(x) for x in slopes]
+        second = [np.zeros_like(x) for x in slopes]
+        for step in range(steps + 1):
+            bound, tape, lam = rows.recursion(single, slopes)
+            better = np.flatnonzero(bound < best_bound)
+            best_bound[better] = bound[better]
+            for x, b in zip(slopes, best, strict=True):
+                b[better] = x[better]
+            if step == steps:
+                break
+            # reverse: d bound / d slopes, from the input side up (stable neurons get zero gradient, stay put)
+            grad = rows.mid + np.sign(lam) * rows.rad
+            for k in range(len(slopes)):
+                r, lam_k = relaxations[k], tape[k]
+                g_pre = grad @ single.transposed[k] + single.biases[k]
+                g_slope = g_pre * np.minimum(lam_k, 0) * unstable[k]
+                pos = (lam_k > 0).astype(np.float32)
+                grad = g_pre * (slopes[k] + pos * (r.upper_slope - slopes[k])) + pos * r.upper_offset
+                first[k] = 0.9 * first[k] + 0.1 * g_slope
+                second[k] = 0.999 * second[k] + 0.001 * g_slope**2
+                m_hat = first[k] / (1 - 0.9 ** (step + 1))
+                v_hat = second[k] / (1 - 0.999 ** (step + 1))
+                slopes[k] = np.clip(slopes[k] - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0)
+        return [np.clip(b.astype(np.float64), 0.0, 1.0) for b in best]
 
 
 def backward(
@@ -109,27 +200,7 @@ def backward(
         the bound, shared among the inputs in proportion to their generators' part of its radius (a
         branching score: bisecting an input shrinks its part).
     """
-    batch, q, _ = c.shape
-    n = lower.shape[1]
-    rows = _Rows.of(preactivations, lower, upper, c)
-    slopes = [r.lower_slope for r in rows.relaxations]
-    if lower_slopes is not None:
-        slopes = [
-            np.where(m, t.reshape(m.shape), a) for m, t, a in zip(rows.unstable, lower_slopes, slopes, strict=True)
-        ]
-    bound, tape, lam = rows.recursion(layers, slopes)
-    bound, lam = bound.reshape(batch, q), lam.reshape(batch, q, n)
-    if input_radius is None:
-        return bound, lam
-    attribution = np.zeros((batch, q, n))
-    for k, lam_k in enumerate(tape):
-        (l, u), r, m, a = rows.bounds[k], rows.relaxations[k], rows.unstable[k], slopes[k]
-        # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1 - a) u, -a l)
-        lower_gap = np.where(m, np.maximum((1 - a) * u, -a * l), 0.0)
-        error = (np.maximum(lam_k, 0) * r.upper_offset - np.minimum(lam_k, 0) * lower_gap).reshape(batch, q, -1)
-        share = input_radius[k] / np.maximum(input_radius[k].sum(axis=1, keepdims=True), 1e-300)
-        attribution += error @ np.swapaxes(share, 1, 2)
-    return bound, lam, attribution
+    return _Rows.of(preactivations, lower, upper, c).backward(layers, input_radius, lower_slopes)
 
 
 ALPHA_STEPS = 5
@@ -144,39 +215,19 @@ def optimized_slopes(
     """Lower slopes in [0, 1] that tighten `backward`'s bound (α-CROWN, Xu et al. 2021), ``(B, q, n_k)`` per layer.
 
     With the intermediate bounds fixed, the bound is a piecewise-linear function of the slopes, and its
-    gradient is one more pass through the layers. Projected Adam from the slopes ``u / (u - l)`` (DeepZ's);
-    returned are, per box and objective, the best slopes seen, CROWN's adaptive ones included, so the bound
-    is never looser than CROWN's. Every slope in [0, 1] is sound: this changes only how tight the bound is.
+    gradient is one more pass through the layers. Projected Adam from the slopes ``u / (u - l)`` (DeepZ's), in
+    float32: every slope in [0, 1] is sound, so the search need not be exact, and it runs 2-3x faster. The
+    best slopes seen are then compared in float64 with CROWN's adaptive ones and kept only where they are
+    tighter, so the bound is never looser than CROWN's.
     """
     batch, q, _ = c.shape
     rows = _Rows.of(preactivations, lower, upper, c)
-    relaxations, unstable = rows.relaxations, rows.unstable
-    best = [r.lower_slope for r in relaxations]
-    best_bound = rows.recursion(layers, best)[0]
-    slopes = [np.where(m, r.upper_slope, r.lower_slope) for m, r in zip(unstable, relaxations, strict=True)]
-    first = [np.zeros_like(x) for x in slopes]
-    second = [np.zeros_like(x) for x in slopes]
-    for step in range(steps + 1):
-        bound, tape, lam = rows.recursion(layers, slopes)
-        better = bound < best_bound
-        best_bound = np.where(better, bound, best_bound)
-        best = [np.where(better[:, None], x, b) for x, b in zip(slopes, best, strict=True)]
-        if step == steps:
-            break
-        # reverse: d bound / d slopes, from the input side up
-        grad = rows.mid + np.sign(lam) * rows.rad
-        for k in range(len(slopes)):
-            r, lam_k = relaxations[k], tape[k]
-            g_pre = grad @ layers.transposed[k] + layers.biases[k]
-            g_slope = np.where(unstable[k] & (lam_k < 0), g_pre * lam_k, 0.0)
-            grad = np.where(lam_k > 0, g_pre * r.upper_slope + r.upper_offset, g_pre * slopes[k])
-            first[k] = 0.9 * first[k] + 0.1 * g_slope
-            second[k] = 0.999 * second[k] + 0.001 * g_slope**2
-            m_hat = first[k] / (1 - 0.9 ** (step + 1))
-            v_hat = second[k] / (1 - 0.999 ** (step + 1))
-            moved = np.clip(slopes[k] - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0)
-            slopes[k] = np.where(unstable[k], moved, slopes[k])
-    return [x.reshape(batch, q, -1) for x in best]
+    tuned = rows.search_slopes(layers, steps)
+    adaptive = [r.lower_slope for r in rows.relaxations]
+    worse = np.flatnonzero(rows.recursion(layers, tuned)[0] >= rows.recursion(layers, adaptive)[0])
+    for t, a in zip(tuned, adaptive, strict=True):
+        t[worse] = a[worse]
+    return [x.reshape(batch, q, -1) for x in tuned]
 
 
 def _zonotope_objective(zp: ZonotopePass, c: Array) -> Array:
@@ -200,19 +251,26 @@ def gradient_bound(layers: Layers, preactivations, c: Array) -> Array:
 class ObjectiveBound:
     """An upper bound of ``c . f`` per box, with what branch and bound needs to branch and to search.
 
-    ``bound`` ``(B,)``; ``gradient`` ``(B, n)`` bounds ``|d(c . f)/dx|`` on the box; ``direction`` ``(B, n)``
+    ``bound`` ``(B,)``; ``gradient`` ``(B, n)`` bounds ``|d(c . f)/dx|`` on the box (None when not asked
+    for); ``direction`` ``(B, n)``
     is CROWN's linear map on ``x`` (its sign points to the corner that maximises the linear bound);
     ``attribution`` ``(B, n)`` the relaxation error of the bound apportioned to the inputs (see `backward`).
     """
 
     bound: Array
-    gradient: Array
+    gradient: Array | None
     direction: Array
     attribution: Array
 
 
 def objective_upper(
-    layers: Layers, lower: Array, upper: Array, c: Array, alpha_steps: int = ALPHA_STEPS, above=None
+    layers: Layers,
+    lower: Array,
+    upper: Array,
+    c: Array,
+    alpha_steps: int = ALPHA_STEPS,
+    above=None,
+    gradient: bool = True,
 ) -> ObjectiveBound:
     """Sound upper bound of ``c . f(x)`` over each box, and a bound on the objective's input gradient.
 
@@ -223,6 +281,7 @@ def objective_upper(
         alpha_steps: steps of `optimized_slopes` for the backward pass (0: CROWN's adaptive slopes).
         above: optional ``(B,)``: optimise slopes only where CROWN's bound exceeds it (branch and bound passes
             the value a box must beat to stay open; below it, a tighter bound changes nothing).
+        gradient: also bound the objective's input gradient (`gradient_bound`; only smear branching uses it).
 
     Returns:
         `ObjectiveBound`: the best of the DeepZ, CROWN and interval bounds, widened by the rounding margin;
@@ -230,7 +289,7 @@ def objective_upper(
         sensitivities branch and bound can branch on.
     """
     zp = propagate_zonotope(layers, lower, upper)
-    return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above)
+    return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient)
 
 
 @dataclass(frozen=True)
@@ -249,11 +308,14 @@ class Enclosure:
         """`linear_bounds` on this pass's boxes."""
         return _linear_bounds(self)
 
-    def objective_upper(self, c: Array, alpha_steps: int = ALPHA_STEPS, above=None) -> ObjectiveBound:
-        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``: see there)."""
+    def objective_upper(
+        self, c: Array, alpha_steps: int = ALPHA_STEPS, above=None, gradient: bool = True
+    ) -> ObjectiveBound:
+        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``, ``gradient``: see
+        there)."""
         bound, lam, attribution = self._objective(c, alpha_steps, attribute=True, above=above)
-        gradient = gradient_bound(self.layers, self.zonotope.preactivations, c)
-        return ObjectiveBound(bound, gradient, lam, attribution)
+        g = gradient_bound(self.layers, self.zonotope.preactivations, c) if gradient else None
+        return ObjectiveBound(bound, g, lam, attribution)
 
     def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:
         """The sound upper bound of `objective_upper` alone, ``(B,)`` (no gradient bound is computed)."""
@@ -267,15 +329,16 @@ class Enclosure:
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
         radius = zp.input_radius if attribute else None
-        crown, lam, *attribution = backward(layers, zp.preactivations, lower, upper, c, radius)
+        rows = _Rows.of(zp.preactivations, lower, upper, c)
+        crown, lam, *attribution = rows.backward(layers, radius)
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
         if alpha_steps and todo.size:
-            pre = [(l[todo], u[todo]) for l, u in zp.preactivations]
-            box = lower[todo], upper[todo]
-            slopes = optimized_slopes(layers, pre, *box, c[todo], alpha_steps)
-            tuned = backward(layers, pre, *box, c[todo], None if radius is None else [r[todo] for r in radius], slopes)
-            for whole, part in zip((crown, lam, *attribution), tuned, strict=True):
-                whole[todo] = part
+            part = rows.boxes(todo)
+            slopes = part.search_slopes(layers, alpha_steps)
+            tuned = part.backward(layers, None if radius is None else [r[todo] for r in radius], slopes)
+            better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
+            for whole, piece in zip((crown, lam, *attribution), tuned, strict=True):
+                whole[todo[better]] = piece[better]
         interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)

@@ -199,8 +199,9 @@ def _join(head: list, head_radius: list, parts: list, batch: int):
 def _relu(centre: Array, generators: Array, l: Array, u: Array):
     """Apply DeepZ's ReLU in place on ``generators`` ``(g, B, n)``; return the new centre and error terms."""
     unstable = (l < 0) & (u > 0)
-    lam = np.where(unstable, u / np.where(unstable, u - l, 1.0), (l >= 0).astype(np.float64))
-    mu = np.where(unstable, -lam * l / 2, 0.0)
+    mask = unstable.astype(np.float64)
+    lam = (u * mask) / ((u - l) * mask + (1 - mask)) + (l >= 0)  # arithmetic masks: faster than np.where
+    mu = -lam * l / 2 * mask
     centre = lam * centre + mu
     generators *= lam[None, :, :]
     counts = unstable.sum(axis=1)

@@ -156,7 +156,8 @@ def maximize(
         score = np.empty_like(lo)
         direction = np.empty_like(lo)
         for e in similar_sizes(lo, hi, batch_size, root_width[owner]):
-            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps, best[owner[e]] + tol)
+            above = best[owner[e]] + tol
+            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps, above, branching == "sensitivity")
             sensitivity = ob.attribution if branching == "attribution" else ob.gradient * (hi[e] - lo[e])
             ub[e], score[e], direction[e] = ob.bound, sensitivity, ob.direction
         mid = (lo + hi) / 2
