@@ -20,7 +20,7 @@ import numpy as np
 
 from verigan._typing import Array
 from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, widen
-from verigan.bounds.zonotope import ZonotopePass, propagate_zonotope
+from verigan.bounds.zonotope import ZonotopePass, input_half_widths, propagate_zonotope
 from verigan.networks.network import Network
 
 
@@ -143,21 +143,27 @@ class _Rows:
             attribution += error @ np.swapaxes(share, 1, 2)
         return bound, lam, attribution
 
-    def search_slopes(self, layers: Layers, steps: int) -> list[Array]:
+    def search_slopes(self, layers: Layers, steps: int, start: Array | None = None) -> list[Array]:
         """The best lower slopes projected Adam finds in ``steps`` steps, in float32, per layer ``(rows, n_k)``
-        (as float64, in [0, 1]; not yet compared with CROWN's adaptive ones in float64)."""
+        (as float64, in [0, 1]; not compared with CROWN's adaptive ones, which callers do in float64).
+
+        The search starts from DeepZ's slopes ``u / (u - l)``, or from ``start`` ``(rows, sum n_k)`` (slopes in
+        [0, 1] for every hidden neuron, e.g. those found for a parent box) on the unstable neurons.
+        """
         rows, single = self.single(), layers.single
         relaxations = rows.relaxations
         unstable = [m.astype(np.float32) for m in rows.unstable]
-        best = [r.lower_slope.copy() for r in relaxations]
-        best_bound = rows.recursion(single, best)[0]
-        slopes = [
-            r.lower_slope + m * (r.upper_slope - r.lower_slope) for m, r in zip(unstable, relaxations, strict=True)
-        ]
+        if start is None:
+            init = [r.upper_slope for r in relaxations]
+        else:
+            init = np.split(start.astype(np.float32), np.cumsum([r.lower_slope.shape[1] for r in relaxations])[:-1], 1)
+        slopes = [r.lower_slope + m * (x - r.lower_slope) for m, r, x in zip(unstable, relaxations, init, strict=True)]
         first = [np.zeros_like(x) for x in slopes]
         second = [np.zeros_like(x) for x in slopes]
         for step in range(steps + 1):
             bound, tape, lam = rows.recursion(single, slopes)
+            if step == 0:
+                best, best_bound = [x.copy() for x in slopes], bound
             better = np.flatnonzero(bound < best_bound)
             best_bound[better] = bound[better]
             for x, b in zip(slopes, best, strict=True):
@@ -203,8 +209,10 @@ def backward(
     return _Rows.of(preactivations, lower, upper, c).backward(layers, input_radius, lower_slopes)
 
 
-ALPHA_STEPS = 5
-"""Projected Adam steps on the lower slopes per bound (α-CROWN) by default; 0 keeps CROWN's adaptive slopes."""
+ALPHA_STEPS = 4
+"""Projected Adam steps on the lower slopes per bound (α-CROWN) by default; 0 keeps CROWN's adaptive slopes.
+Branch and bound starts each sub-box's search from its parent's slopes: 4 warm steps measured as tight as 5
+cold ones on the published network, at 5/6 of the cost."""
 ALPHA_RATE = 0.2
 """Adam's step length on the slopes (they live in [0, 1])."""
 
@@ -231,9 +239,10 @@ def optimized_slopes(
 
 
 def _zonotope_objective(zp: ZonotopePass, c: Array) -> Array:
-    """Upper bound of ``c[:, q] . y`` over the output zonotope, ``(B, q)``."""
+    """Upper bound of ``c[:, q] . y`` over the output zonotope (and its rounding radius), ``(B, q)``."""
     projected = zp.generators @ np.swapaxes(c, 1, 2)  # (B, g, q)
-    return np.einsum("bm,bqm->bq", zp.centre, c) + np.abs(projected).sum(axis=1)
+    rounding = np.einsum("bm,bqm->bq", zp.error, np.abs(c))
+    return np.einsum("bm,bqm->bq", zp.centre, c) + np.abs(projected).sum(axis=1) + rounding
 
 
 def gradient_bound(layers: Layers, preactivations, c: Array) -> Array:
@@ -254,13 +263,16 @@ class ObjectiveBound:
     ``bound`` ``(B,)``; ``gradient`` ``(B, n)`` bounds ``|d(c . f)/dx|`` on the box (None when not asked
     for); ``direction`` ``(B, n)``
     is CROWN's linear map on ``x`` (its sign points to the corner that maximises the linear bound);
-    ``attribution`` ``(B, n)`` the relaxation error of the bound apportioned to the inputs (see `backward`).
+    ``attribution`` ``(B, n)`` the relaxation error of the bound apportioned to the inputs (see `backward`);
+    ``slopes`` ``(B, sum n_k)`` the best lower slopes the search found, per hidden neuron (CROWN's adaptive
+    ones where it did not run): a warm start for sub-boxes (``start`` of `objective_upper`).
     """
 
     bound: Array
     gradient: Array | None
     direction: Array
     attribution: Array
+    slopes: Array
 
 
 def objective_upper(
@@ -271,6 +283,7 @@ def objective_upper(
     alpha_steps: int = ALPHA_STEPS,
     above=None,
     gradient: bool = True,
+    start=None,
 ) -> ObjectiveBound:
     """Sound upper bound of ``c . f(x)`` over each box, and a bound on the objective's input gradient.
 
@@ -282,14 +295,17 @@ def objective_upper(
         above: optional ``(B,)``: optimise slopes only where CROWN's bound exceeds it (branch and bound passes
             the value a box must beat to stay open; below it, a tighter bound changes nothing).
         gradient: also bound the objective's input gradient (`gradient_bound`; only smear branching uses it).
+        start: optional ``(B, sum n_k)`` lower slopes in [0, 1] to start the slope search from (α-CROWN's warm
+            start: the slopes found for each box's parent, `ObjectiveBound.slopes`).
 
     Returns:
         `ObjectiveBound`: the best of the DeepZ, CROWN and interval bounds, widened by the rounding margin;
         ``gradient * width`` is ReluVal's smear and ``attribution`` the relaxation error per input, the two
-        sensitivities branch and bound can branch on.
+        sensitivities branch and bound can branch on. The DeepZ pass runs with float32 generators (sound: its
+        rounding is accounted for), the backward pass in float64.
     """
-    zp = propagate_zonotope(layers, lower, upper)
-    return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient)
+    zp = propagate_zonotope(layers, lower, upper, np.float32)
+    return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient, start)
 
 
 @dataclass(frozen=True)
@@ -309,41 +325,45 @@ class Enclosure:
         return _linear_bounds(self)
 
     def objective_upper(
-        self, c: Array, alpha_steps: int = ALPHA_STEPS, above=None, gradient: bool = True
+        self, c: Array, alpha_steps: int = ALPHA_STEPS, above=None, gradient: bool = True, start=None
     ) -> ObjectiveBound:
-        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``, ``gradient``: see
-        there)."""
-        bound, lam, attribution = self._objective(c, alpha_steps, attribute=True, above=above)
+        """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``, ``gradient``,
+        ``start``: see there)."""
+        bound, lam, attribution, slopes = self._objective(c, alpha_steps, attribute=True, above=above, start=start)
         g = gradient_bound(self.layers, self.zonotope.preactivations, c) if gradient else None
-        return ObjectiveBound(bound, g, lam, attribution)
+        return ObjectiveBound(bound, g, lam, attribution, slopes)
 
     def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:
         """The sound upper bound of `objective_upper` alone, ``(B,)`` (no gradient bound is computed)."""
         return self._objective(c, alpha_steps)[0]
 
-    def _objective(self, c: Array, alpha_steps: int, attribute: bool = False, above=None) -> tuple[Array, ...]:
-        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``[, attribution ``(B, n)``]) for objectives ``c``.
+    def _objective(self, c: Array, alpha_steps: int, attribute: bool = False, above=None, start=None):
+        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``, attribution ``(B, n)`` or None, lower slopes
+        ``(B, sum n_k)``) for objectives ``c``.
 
-        Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None).
+        Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None),
+        starting from ``start`` when given.
         """
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
         radius = zp.input_radius if attribute else None
         rows = _Rows.of(zp.preactivations, lower, upper, c)
         crown, lam, *attribution = rows.backward(layers, radius)
+        slopes = np.concatenate([r.lower_slope for r in rows.relaxations] or [np.zeros((c.shape[0], 0))], axis=1)
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
-        if alpha_steps and todo.size:
+        if alpha_steps and todo.size and rows.relaxations:
             part = rows.boxes(todo)
-            slopes = part.search_slopes(layers, alpha_steps)
-            tuned = part.backward(layers, None if radius is None else [r[todo] for r in radius], slopes)
+            tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo])
+            tuned = part.backward(layers, None if radius is None else [r[todo] for r in radius], tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
             for whole, piece in zip((crown, lam, *attribution), tuned, strict=True):
                 whole[todo[better]] = piece[better]
+            slopes[todo] = np.concatenate(tuned_slopes, axis=1)
         interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)
         bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
-        return (widen(bound, bound)[1], lam[:, 0, :], *(a[:, 0, :] for a in attribution))
+        return widen(bound, bound)[1], lam[:, 0, :], attribution[0][:, 0, :] if attribution else None, slopes
 
 
 @dataclass(frozen=True)
@@ -394,13 +414,14 @@ def linear_bounds(network: Network, lower, upper) -> LinearBounds:
 def _linear_bounds(enclosure: Enclosure) -> LinearBounds:
     lower, upper, zp = enclosure.lower, enclosure.upper, enclosure.zonotope
     n = lower.shape[1]
-    mid, rad = (lower + upper) / 2, (upper - lower) / 2
+    mid = (lower + upper) / 2
+    rad = input_half_widths(lower, upper, zp.generators.dtype.type)  # the input generators: x = mid + rad e
     inv = np.where(rad > 0, 1.0 / np.where(rad > 0, rad, 1.0), 0.0)
     dims, k = zp.input_dims, zp.input_dims.size
     a = np.zeros((lower.shape[0], zp.centre.shape[1], n))  # (B, m, n); inputs without a generator are constant
     a[:, :, dims] = np.transpose(zp.generators[:, :k, :] * inv[:, dims, None], (0, 2, 1))
     centre = zp.centre - np.einsum("bmn,bn->bm", a, mid)
-    error = np.abs(zp.generators[:, k:, :]).sum(axis=1)
-    size = np.abs(zp.centre) + np.abs(zp.generators).sum(axis=1)
+    error = np.abs(zp.generators[:, k:, :]).sum(axis=1, dtype=np.float64) + zp.error
+    size = np.abs(zp.centre) + np.abs(zp.generators).sum(axis=1, dtype=np.float64)
     lo, hi = widen(centre - error - 1e-9 * size, centre + error + 1e-9 * size)
     return LinearBounds(a, lo, a, hi)

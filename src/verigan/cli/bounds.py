@@ -11,9 +11,10 @@ import click
 import numpy as np
 
 from verigan._errors import InputError, StoreError
+from verigan.bounds.linear import ALPHA_STEPS
 from verigan.cli._options import load_network, network_conventions, progress_bar
 
-BOUNDS_VERSION = 2
+BOUNDS_VERSION = 3
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
@@ -110,7 +111,7 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 @click.option(
     "--alpha-steps",
     type=int,
-    default=5,
+    default=ALPHA_STEPS,
     show_default=True,
     help="Optimisation steps on the backward pass's lower slopes per sub-box (α-CROWN; 0: CROWN).",
 )

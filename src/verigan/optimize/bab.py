@@ -52,29 +52,64 @@ class OptimizeResult:
 
 @dataclass(frozen=True)
 class _Pool:
-    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner."""
+    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner,
+    and the `_Slopes` slot of their warm-start slopes."""
 
     lo: Array
     hi: Array
     ub: Array
     score: Array
     owner: IntArray
+    slot: IntArray
 
     @classmethod
     def empty(cls, n: int) -> _Pool:
-        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), np.empty(0, dtype=np.int64))
+        none = np.empty(0, dtype=np.int64)
+        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), none, none)
 
     def keep(self, mask) -> _Pool:
-        return _Pool(self.lo[mask], self.hi[mask], self.ub[mask], self.score[mask], self.owner[mask])
+        return _Pool(self.lo[mask], self.hi[mask], self.ub[mask], self.score[mask], self.owner[mask], self.slot[mask])
 
-    def extend(self, lo, hi, ub, score, owner) -> _Pool:
+    def extend(self, lo, hi, ub, score, owner, slot) -> _Pool:
         return _Pool(
             np.concatenate([self.lo, lo]),
             np.concatenate([self.hi, hi]),
             np.concatenate([self.ub, ub]),
             np.concatenate([self.score, score]),
             np.concatenate([self.owner, owner]),
+            np.concatenate([self.slot, slot]),
         )
+
+
+class _Slopes:
+    """The open sub-boxes' lower slopes (α-CROWN's warm start for their children), one float16 row per slot.
+
+    The pool holds slot numbers, so pruning and selecting sub-boxes never copies these rows; freed slots are
+    reused. Slopes need no precision: any value in [0, 1] is sound.
+    """
+
+    def __init__(self, width: int):
+        self.rows = np.zeros((0, width), dtype=np.float16)
+        self.free = np.empty(0, dtype=np.int64)
+
+    def put(self, values: Array) -> IntArray:
+        k = values.shape[0]
+        if self.free.size < k:
+            old = self.rows.shape[0]
+            grow = max(k - self.free.size, old)
+            self.rows = np.concatenate([self.rows, np.zeros((grow, self.rows.shape[1]), dtype=np.float16)])
+            self.free = np.concatenate([np.arange(old, old + grow), self.free])
+        slots, self.free = self.free[self.free.size - k :], self.free[: self.free.size - k]
+        self.rows[slots] = values
+        return slots
+
+    def take(self, slots: IntArray) -> Array:
+        """The rows of ``slots``, which are freed."""
+        self.release(slots)
+        return self.rows[slots].astype(np.float32)
+
+    def release(self, slots: IntArray) -> None:
+        self.free = np.concatenate([self.free, slots])
 
 
 def maximize(
@@ -143,11 +178,13 @@ def maximize(
     splits = np.zeros(n_problems, dtype=np.int64)
     done = np.zeros(n_problems, dtype=bool)
     pool = _Pool.empty(n)
+    slopes = _Slopes(sum(w.shape[0] for w in layers.weights[:-1]))
     next_problem = 0
     active = np.empty(0, dtype=np.int64)
 
-    def bound_boxes(lo, hi, owner):
-        """Bounds and scores of sub-boxes, and concrete values at centres and linear-bound corners.
+    def bound_boxes(lo, hi, owner, start=None):
+        """Bounds, scores and slopes of sub-boxes (slope search from ``start``), and concrete values at
+        centres and linear-bound corners.
 
         Boxes are bounded in chunks of similar size: a chunk costs as much as its box with the most
         unstable neurons.
@@ -155,18 +192,28 @@ def maximize(
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
         direction = np.empty_like(lo)
+        found = np.empty((lo.shape[0], slopes.rows.shape[1]), dtype=np.float32)
         for e in similar_sizes(lo, hi, batch_size, root_width[owner]):
             above = best[owner[e]] + tol
-            ob = objective_upper(layers, lo[e], hi[e], c[owner[e]], alpha_steps, above, branching == "sensitivity")
-            sensitivity = ob.attribution if branching == "attribution" else ob.gradient * (hi[e] - lo[e])
-            ub[e], score[e], direction[e] = ob.bound, sensitivity, ob.direction
+            ob = objective_upper(
+                layers,
+                lo[e],
+                hi[e],
+                c[owner[e]],
+                alpha_steps,
+                above,
+                branching == "sensitivity",
+                None if start is None else start[e],
+            )
+            sensitivity = ob.gradient * (hi[e] - lo[e]) if branching == "sensitivity" else ob.attribution
+            ub[e], score[e], direction[e], found[e] = ob.bound, sensitivity, ob.direction, ob.slopes
         mid = (lo + hi) / 2
         corner = np.where(direction >= 0, hi, lo)
         points = np.concatenate([mid, corner])
         both = np.concatenate([owner, owner])
         values = (fused.evaluate(points) * c[both]).sum(axis=1)
         _raise_best(both, values, points)
-        return ub, score
+        return ub, score, found
 
     def _raise_best(owner, values, points):
         order = np.lexsort((-values, owner))
@@ -186,8 +233,8 @@ def maximize(
         if room > 0 and next_problem < n_problems:
             new = np.arange(next_problem, min(n_problems, next_problem + room))
             next_problem = new[-1] + 1
-            ub, score = bound_boxes(lower[new], upper[new], new)
-            pool = pool.extend(lower[new], upper[new], ub, score, new)
+            ub, score, found = bound_boxes(lower[new], upper[new], new)
+            pool = pool.extend(lower[new], upper[new], ub, score, new, slopes.put(found))
             active = np.concatenate([active, new])
         if active.size == 0:
             break
@@ -196,6 +243,7 @@ def maximize(
         drop = pool.ub <= best[pool.owner] + tol
         if drop.any():
             np.maximum.at(pruned, pool.owner[drop], pool.ub[drop])
+            slopes.release(pool.slot[drop])
             pool = pool.keep(~drop)
 
         # current certified bound and stopping rule, per active problem
@@ -219,6 +267,7 @@ def maximize(
             if on_finish is not None:
                 on_finish(result)
             active = active[~stop]
+            slopes.release(pool.slot[done[pool.owner]])
             pool = pool.keep(~done[pool.owner])
             continue
 
@@ -231,6 +280,7 @@ def maximize(
         allowance = np.minimum(k, max_splits - splits)
         chosen = order[rank < allowance[owner_sorted]]
         lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
+        parent = slopes.take(pool.slot[chosen])
         keep = np.ones(pool.ub.size, dtype=bool)
         keep[chosen] = False
         pool = pool.keep(keep)
@@ -250,8 +300,8 @@ def maximize(
         child_lo = np.concatenate([lo, right_lo])
         child_hi = np.concatenate([left_hi, hi])
         child_owner = np.concatenate([owner, owner])
-        ub, child_score = bound_boxes(child_lo, child_hi, child_owner)
-        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner)
+        ub, child_score, found = bound_boxes(child_lo, child_hi, child_owner, np.concatenate([parent, parent]))
+        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner, slopes.put(found))
 
     index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
     order = np.argsort(index)

@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from verigan._errors import ProblemError
+from verigan.bounds.linear import ALPHA_STEPS
 
 EMBEDDED = "embedded:"
 TAXI = "taxi"
@@ -85,7 +86,7 @@ class Settings:
     tol: float = 0.01
     max_splits: int = 250
     branching: str = "attribution"
-    alpha_steps: int = 5
+    alpha_steps: int = ALPHA_STEPS
     batch_size: int = 128
     chunk_size: int = 64
     grid_exit: str = "clamp"
