@@ -219,3 +219,100 @@ def test_inputs_of_zero_width_carry_no_generator_and_change_nothing(rng):
     fixed = output_bounds(net, lo, hi, Zonotope())
     np.testing.assert_allclose(fixed.lower, wide.lower, atol=1e-9)
     np.testing.assert_allclose(fixed.upper, wide.upper, atol=1e-9)
+
+
+def _float32_pass(net, lo, hi):
+    from verigan.bounds.zonotope import propagate_zonotope
+
+    return propagate_zonotope(Layers.of(net), lo, hi, np.float32)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    sizes=st.lists(st.integers(1, 48), min_size=1, max_size=5),
+    scale=st.sampled_from([1e-6, 1e-3, 0.1, 1.0, 3.0]),
+    offset=st.sampled_from([0.0, 300.0]),
+)
+def test_float32_zonotope_pass_is_sound_against_dense_sampling(seed, sizes, scale, offset):
+    """Generators in float32: the rounding radius keeps every bound sound, corners (where an affine piece
+    peaks) included."""
+    from verigan.bounds.base import widen
+
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, *sizes, 2])
+    lo, hi = _boxes(rng, 8, 3, scale)
+    lo, hi = lo + offset, hi + offset
+    y = net.evaluate(_samples(rng, lo, hi, 400))
+    zp = _float32_pass(net, lo, hi)
+    lower, upper = widen(*zp.output_bounds())
+    assert np.all(lower[:, None, :] <= y) and np.all(y <= upper[:, None, :])
+    x = _samples(rng, lo, hi, 200)
+    hidden = x
+    for (l, u), w, b in zip(zp.preactivations, net.weights, net.biases, strict=False):
+        hidden = hidden @ w.T + b
+        assert np.all(widen(l, l)[0][:, None, :] <= hidden) and np.all(hidden <= widen(u, u)[1][:, None, :])
+        hidden = np.maximum(hidden, 0)
+
+
+def test_float32_rounding_radius_is_needed_and_small(rng):
+    """On a network that is affine on the boxes (every neuron active), the zonotope is exact, so float32
+    generators without the rounding radius cut off the true maximum (the test above can fail); with it the
+    bound covers it, and rounding costs under 0.1 % of the output's width."""
+    from verigan.bounds.base import widen
+    from verigan.networks import Network
+
+    sizes = [4, 64, 64, 64, 3]
+    weights = [np.abs(rng.normal(0, np.sqrt(2 / a), (b, a))) for a, b in zip(sizes[:-2], sizes[1:-1], strict=True)]
+    weights.append(rng.normal(0, np.sqrt(2 / 64), (3, 64)))
+    biases = [rng.normal(0, 0.3, b) for b in sizes[1:]]
+    biases[-1] -= Network(tuple(weights), tuple(biases)).evaluate(np.full((1, 4), 1.5))[0]  # outputs near 0
+    net = Network(tuple(weights), tuple(biases))
+    centre = 1.5 + rng.uniform(-0.01, 0.01, (64, 4))
+    lo, hi = centre - 0.5, centre + 0.5  # positive inputs, positive weights: every hidden neuron is active
+    corners = lo[:, None, :] + (hi - lo)[:, None, :] * np.array(np.meshgrid(*[[0, 1]] * 4)).reshape(4, -1).T
+    values = net.evaluate(corners)
+    top, bottom = values.max(axis=1), values.min(axis=1)
+    single = _float32_pass(net, lo, hi)
+    assert all(np.all(l > 0) for l, _ in single.preactivations)
+    naive = single.centre + np.abs(single.generators).sum(axis=1, dtype=np.float64)
+    assert np.any(widen(naive, naive)[1] < top)
+    lower, upper = widen(*single.output_bounds())
+    assert np.all(top <= upper) and np.all(lower <= bottom)
+    assert np.all(upper - top <= 1e-3 * (top - bottom))
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_slope_search_from_any_start_is_sound_and_never_looser_than_crown(seed):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 12, 12, 1])
+    lo, hi = _boxes(rng, 4, 3, 1.0)
+    c = rng.choice([-1.0, 1.0], size=(4, 1))
+    layers = Layers.of(net)
+    start = rng.uniform(0, 1, (4, 24))
+    crown = objective_upper(layers, lo, hi, c, alpha_steps=0)
+    warm = objective_upper(layers, lo, hi, c, alpha_steps=2, start=start)
+    assert np.all(warm.bound <= crown.bound + 1e-12)
+    assert warm.slopes.shape == (4, 24) and np.all((warm.slopes >= 0) & (warm.slopes <= 1))
+    for i in range(4):
+        assert warm.bound[i] >= milp_maximum(net, lo[i], hi[i], c[i]) - 1e-9
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), steps=st.sampled_from([0, 3]))
+def test_linear_bound_of_an_objective_holds_on_every_sub_box(seed, steps):
+    """``direction . x + offset`` bounds ``c . f`` on the box, so branch and bound may prune sub-boxes with it."""
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 10, 10, 1])
+    lo, hi = _boxes(rng, 4, 3, 1.0)
+    c = rng.choice([-1.0, 1.0], size=(4, 1))
+    ob = objective_upper(Layers.of(net), lo, hi, c, alpha_steps=steps)
+    x = _samples(rng, lo, hi, 500)
+    assert np.all(
+        (net.evaluate(x) * c[:, None, :]).sum(axis=2) <= (ob.direction[:, None, :] * x).sum(axis=2) + ob.offset[:, None]
+    )
+    sub_lo, sub_hi = lo + (hi - lo) * 0.5, hi  # an upper-corner sub-box of each box
+    linear = ob.offset + (ob.direction * np.where(ob.direction > 0, sub_hi, sub_lo)).sum(axis=1)
+    for i in range(4):
+        assert linear[i] >= milp_maximum(net, sub_lo[i], sub_hi[i], c[i]) - 1e-9

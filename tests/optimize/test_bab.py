@@ -78,3 +78,16 @@ def test_bad_arguments():
         maximize(net, np.zeros((1, 2)), np.ones((1, 2)), np.ones(1), branching="random")
     with pytest.raises(InputError, match="tol"):
         maximize(net, np.zeros((1, 2)), np.ones((1, 2)), np.ones(1), tol=0)
+
+
+def test_slope_slots_are_reused_and_hand_back_what_was_put():
+    from verigan.optimize.bab import _Slopes
+
+    store = _Slopes(3)
+    a = store.put(np.array([[0.0, 0.5, 1.0], [0.25, 0.75, 0.125]]))
+    b = store.put(np.array([[1.0, 1.0, 0.0]]))
+    assert len(set(a) | set(b)) == 3
+    np.testing.assert_array_equal(store.take(a[::-1]), [[0.25, 0.75, 0.125], [0.0, 0.5, 1.0]])
+    c = store.put(np.zeros((2, 3)))
+    assert set(c) == set(a) and store.rows.shape[0] <= 4  # freed slots come back before the store grows
+    np.testing.assert_array_equal(store.take(b), [[1.0, 1.0, 0.0]])

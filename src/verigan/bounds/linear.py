@@ -265,7 +265,9 @@ class ObjectiveBound:
     is CROWN's linear map on ``x`` (its sign points to the corner that maximises the linear bound);
     ``attribution`` ``(B, n)`` the relaxation error of the bound apportioned to the inputs (see `backward`);
     ``slopes`` ``(B, sum n_k)`` the best lower slopes the search found, per hidden neuron (CROWN's adaptive
-    ones where it did not run): a warm start for sub-boxes (``start`` of `objective_upper`).
+    ones where it did not run): a warm start for sub-boxes (``start`` of `objective_upper`). ``direction . x +
+    offset`` bounds ``c . f(x)`` on the whole box (CROWN's linear bound, margin included), so it bounds every
+    sub-box too.
     """
 
     bound: Array
@@ -273,6 +275,7 @@ class ObjectiveBound:
     direction: Array
     attribution: Array
     slopes: Array
+    offset: Array
 
 
 def objective_upper(
@@ -329,9 +332,9 @@ class Enclosure:
     ) -> ObjectiveBound:
         """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``, ``gradient``,
         ``start``: see there)."""
-        bound, lam, attribution, slopes = self._objective(c, alpha_steps, attribute=True, above=above, start=start)
+        bound, lam, attribution, slopes, offset = self._objective(c, alpha_steps, True, above, start)
         g = gradient_bound(self.layers, self.zonotope.preactivations, c) if gradient else None
-        return ObjectiveBound(bound, g, lam, attribution, slopes)
+        return ObjectiveBound(bound, g, lam, attribution, slopes, offset)
 
     def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:
         """The sound upper bound of `objective_upper` alone, ``(B,)`` (no gradient bound is computed)."""
@@ -339,7 +342,7 @@ class Enclosure:
 
     def _objective(self, c: Array, alpha_steps: int, attribute: bool = False, above=None, start=None):
         """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``, attribution ``(B, n)`` or None, lower slopes
-        ``(B, sum n_k)``) for objectives ``c``.
+        ``(B, sum n_k)``, offset ``(B,)`` of the linear bound) for objectives ``c``.
 
         Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None),
         starting from ``start`` when given.
@@ -363,7 +366,10 @@ class Enclosure:
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)
         bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
-        return widen(bound, bound)[1], lam[:, 0, :], attribution[0][:, 0, :] if attribution else None, slopes
+        lam = lam[:, 0, :]
+        offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
+        attribution = attribution[0][:, 0, :] if attribution else None
+        return widen(bound, bound)[1], lam, attribution, slopes, widen(offset, offset)[1]
 
 
 @dataclass(frozen=True)

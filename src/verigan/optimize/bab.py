@@ -17,13 +17,13 @@ spent ``max_splits`` bisections, or when its pool is empty.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
-from verigan.bounds.base import Layers, check_boxes, similar_sizes
+from verigan.bounds.base import Layers, check_boxes, similar_sizes, widen
 from verigan.bounds.linear import ALPHA_STEPS, objective_upper
 from verigan.networks.network import Network
 
@@ -53,7 +53,8 @@ class OptimizeResult:
 @dataclass(frozen=True)
 class _Pool:
     """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner,
-    and the `_Slopes` slot of their warm-start slopes."""
+    the `_Slopes` slot of their warm-start slopes, and their linear bound ``linear`` ``(N, n + 1)`` (CROWN's
+    map on ``x`` and offset, `ObjectiveBound`), which also bounds their children."""
 
     lo: Array
     hi: Array
@@ -61,24 +62,18 @@ class _Pool:
     score: Array
     owner: IntArray
     slot: IntArray
+    linear: Array
 
     @classmethod
     def empty(cls, n: int) -> _Pool:
         none = np.empty(0, dtype=np.int64)
-        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), none, none)
+        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), none, none, np.empty((0, n + 1)))
 
     def keep(self, mask) -> _Pool:
-        return _Pool(self.lo[mask], self.hi[mask], self.ub[mask], self.score[mask], self.owner[mask], self.slot[mask])
+        return _Pool(*(getattr(self, f.name)[mask] for f in fields(self)))
 
-    def extend(self, lo, hi, ub, score, owner, slot) -> _Pool:
-        return _Pool(
-            np.concatenate([self.lo, lo]),
-            np.concatenate([self.hi, hi]),
-            np.concatenate([self.ub, ub]),
-            np.concatenate([self.score, score]),
-            np.concatenate([self.owner, owner]),
-            np.concatenate([self.slot, slot]),
-        )
+    def extend(self, *parts) -> _Pool:
+        return _Pool(*(np.concatenate([getattr(self, f.name), p]) for f, p in zip(fields(self), parts, strict=True)))
 
 
 class _Slopes:
@@ -192,6 +187,7 @@ def maximize(
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
         direction = np.empty_like(lo)
+        offset = np.empty(lo.shape[0])
         found = np.empty((lo.shape[0], slopes.rows.shape[1]), dtype=np.float32)
         for e in similar_sizes(lo, hi, batch_size, root_width[owner]):
             above = best[owner[e]] + tol
@@ -206,14 +202,20 @@ def maximize(
                 None if start is None else start[e],
             )
             sensitivity = ob.gradient * (hi[e] - lo[e]) if branching == "sensitivity" else ob.attribution
-            ub[e], score[e], direction[e], found[e] = ob.bound, sensitivity, ob.direction, ob.slopes
+            ub[e], score[e], direction[e], found[e], offset[e] = (
+                ob.bound,
+                sensitivity,
+                ob.direction,
+                ob.slopes,
+                ob.offset,
+            )
         mid = (lo + hi) / 2
         corner = np.where(direction >= 0, hi, lo)
         points = np.concatenate([mid, corner])
         both = np.concatenate([owner, owner])
         values = (fused.evaluate(points) * c[both]).sum(axis=1)
         _raise_best(both, values, points)
-        return ub, score, found
+        return ub, score, found, np.concatenate([direction, offset[:, None]], axis=1)
 
     def _raise_best(owner, values, points):
         order = np.lexsort((-values, owner))
@@ -233,8 +235,8 @@ def maximize(
         if room > 0 and next_problem < n_problems:
             new = np.arange(next_problem, min(n_problems, next_problem + room))
             next_problem = new[-1] + 1
-            ub, score, found = bound_boxes(lower[new], upper[new], new)
-            pool = pool.extend(lower[new], upper[new], ub, score, new, slopes.put(found))
+            ub, score, found, linear = bound_boxes(lower[new], upper[new], new)
+            pool = pool.extend(lower[new], upper[new], ub, score, new, slopes.put(found), linear)
             active = np.concatenate([active, new])
         if active.size == 0:
             break
@@ -280,7 +282,7 @@ def maximize(
         allowance = np.minimum(k, max_splits - splits)
         chosen = order[rank < allowance[owner_sorted]]
         lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
-        parent = slopes.take(pool.slot[chosen])
+        parent, parent_ub, parent_linear = slopes.take(pool.slot[chosen]), pool.ub[chosen], pool.linear[chosen]
         keep = np.ones(pool.ub.size, dtype=bool)
         keep[chosen] = False
         pool = pool.keep(keep)
@@ -300,8 +302,19 @@ def maximize(
         child_lo = np.concatenate([lo, right_lo])
         child_hi = np.concatenate([left_hi, hi])
         child_owner = np.concatenate([owner, owner])
-        ub, child_score, found = bound_boxes(child_lo, child_hi, child_owner, np.concatenate([parent, parent]))
-        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner, slopes.put(found))
+        # the parent's bounds hold on its children: those they already prune need no bound of their own
+        a = np.concatenate([parent_linear, parent_linear])
+        inherited = a[:, n] + (a[:, :n] * (child_lo + child_hi) / 2).sum(axis=1)
+        inherited = widen(inherited, inherited + (np.abs(a[:, :n]) * (child_hi - child_lo) / 2).sum(axis=1))[1]
+        inherited = np.minimum(inherited, np.concatenate([parent_ub, parent_ub]))
+        skip = inherited <= best[child_owner] + tol
+        np.maximum.at(pruned, child_owner[skip], inherited[skip])
+        go = np.flatnonzero(~skip)
+        child_lo, child_hi, child_owner, inherited = child_lo[go], child_hi[go], child_owner[go], inherited[go]
+        start = np.concatenate([parent, parent])[go]
+        ub, child_score, found, linear = bound_boxes(child_lo, child_hi, child_owner, start)
+        ub = np.minimum(ub, inherited)
+        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner, slopes.put(found), linear)
 
     index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
     order = np.argsort(index)
