@@ -25,6 +25,9 @@ entries. With ``ρ >= sum_r |G_r|`` the generators' radius and ``u`` their unit 
   from a box that covers the input box.
 
 Float64 rounding (relative 1e-16) is covered by the outward margin every returned bound gets, as elsewhere.
+The price is the worst-case ``γ``: ``|W| ε`` grows faster than the zonotope's own radius, whose rows cancel, so
+on the published network's small sub-boxes the float32 pass's deepest pre-activation bounds are up to ~2 % of
+their width looser than the float64 pass's (more splits: +0.2 % on 24 cells); the pass runs about 1.2x faster.
 """
 
 from __future__ import annotations

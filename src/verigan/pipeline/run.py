@@ -2,10 +2,10 @@
 held-out rendered set, closed-loop simulations, then ``summary.json`` and the HTML report.
 
 Control bounds are computed in fixed chunks of ``settings.chunk_size`` cells (flat C order of the grid), each
-chunk one independent `control_bounds` call with the same settings. The branch and bound splits a number of
-boxes per round that depends on how many problems are active, so a cell's bounds depend on which cells share
-its call: fixing the chunks makes each chunk's result a function of the chunk alone, and a resumed,
-multi-process (``workers``) or Ray run gives exactly the results of one uninterrupted process.
+chunk one independent `control_bounds` call with the same settings. A cell's search does not depend on which
+cells share its call, but its float rounding does (the bound calls batch sub-boxes of several cells): fixing
+the chunks makes each chunk's result a function of the chunk alone, so a resumed, multi-process (``workers``)
+or Ray run gives exactly the results of one uninterrupted process.
 """
 
 from __future__ import annotations
