@@ -104,8 +104,9 @@ class _Slopes:
 
     def take(self, slots: IntArray) -> Array:
         """The rows of ``slots``, which are freed."""
+        rows = self.rows[slots].astype(np.float32)
         self.release(slots)
-        return self.rows[slots].astype(np.float32)
+        return rows
 
     def release(self, slots: IntArray) -> None:
         self.free = np.concatenate([self.free, slots])
