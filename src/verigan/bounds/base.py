@@ -59,7 +59,8 @@ class Layers:
 
     @cached_property
     def single(self) -> Layers:
-        """The same layers in float32, for searches whose result is re-checked in float64 (never for bounds)."""
+        """The same layers in float32, for float32 products: the slope search (whose result is re-checked in
+        float64) and DeepZ's float32 generators (whose rounding the pass accounts for)."""
         return Layers(
             *(
                 tuple(a.astype(np.float32) for a in part)

@@ -89,12 +89,13 @@ class _Rows:
         )
 
     def single(self) -> _Rows:
-        """These rows in float32 (the relaxations rounded from float64's, the unstable sets kept)."""
+        """These rows in float32 for `recursion` (the relaxations rounded from float64's; the pre-activation
+        bounds and unstable sets, which it does not read, kept as they are)."""
         f32 = np.float32
         return _Rows(
             self.q,
             self.top.astype(f32),
-            [(l.astype(f32), u.astype(f32)) for l, u in self.bounds],
+            self.bounds,
             [
                 Relaxation(*(x.astype(f32) for x in (r.upper_slope, r.upper_offset, r.lower_slope)))
                 for r in self.relaxations
@@ -341,8 +342,9 @@ class Enclosure:
         return self._objective(c, alpha_steps)[0]
 
     def _objective(self, c: Array, alpha_steps: int, attribute: bool = False, above=None, start=None):
-        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``, attribution ``(B, n)`` or None, lower slopes
-        ``(B, sum n_k)``, offset ``(B,)`` of the linear bound) for objectives ``c``.
+        """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``, attribution ``(B, n)``, lower slopes
+        ``(B, sum n_k)``, offset ``(B,)`` of the linear bound) for objectives ``c``; the last three only with
+        ``attribute`` (None otherwise).
 
         Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None),
         starting from ``start`` when given.
@@ -352,7 +354,9 @@ class Enclosure:
         radius = zp.input_radius if attribute else None
         rows = _Rows.of(zp.preactivations, lower, upper, c)
         crown, lam, *attribution = rows.backward(layers, radius)
-        slopes = np.concatenate([r.lower_slope for r in rows.relaxations] or [np.zeros((c.shape[0], 0))], axis=1)
+        slopes = None  # what branch and bound hands to sub-boxes; `objective_bound` needs only the bound
+        if attribute:
+            slopes = np.concatenate([r.lower_slope for r in rows.relaxations] or [np.zeros((c.shape[0], 0))], 1)
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
         if alpha_steps and todo.size and rows.relaxations:
             part = rows.boxes(todo)
@@ -361,15 +365,17 @@ class Enclosure:
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
             for whole, piece in zip((crown, lam, *attribution), tuned, strict=True):
                 whole[todo[better]] = piece[better]
-            slopes[todo] = np.concatenate(tuned_slopes, axis=1)
+            if slopes is not None:
+                slopes[todo] = np.concatenate(tuned_slopes, axis=1)
         interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)
         bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
         lam = lam[:, 0, :]
+        if not attribute:
+            return widen(bound, bound)[1], lam, None, None, None
         offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
-        attribution = attribution[0][:, 0, :] if attribution else None
-        return widen(bound, bound)[1], lam, attribution, slopes, widen(offset, offset)[1]
+        return widen(bound, bound)[1], lam, attribution[0][:, 0, :], slopes, widen(offset, offset)[1]
 
 
 @dataclass(frozen=True)

@@ -97,9 +97,7 @@ class _Batch:
     radius: Array
 
     def rows_used(self) -> Array:
-        used = np.full(self.centre.shape[0], self.n_in)
-        for counts in self.blocks:
-            used = used + counts
+        used = _rows_in_blocks(self.n_in, self.blocks, self.centre.shape[0])
         return used if self.pending is None else used + self.pending[2]
 
     def subset(self, sel: Array) -> _Batch:
@@ -127,6 +125,11 @@ class _Batch:
             self.error[sel],
             self.radius[sel],
         )
+
+
+def _rows_in_blocks(n_in: int, blocks: list, batch: int) -> Array:
+    """Generator rows each box uses ``(B,)``: its input rows and its share of every block."""
+    return sum(blocks, np.full(batch, n_in))
 
 
 def input_half_widths(lower: Array, upper: Array, dtype=np.float64) -> Array:
@@ -208,7 +211,7 @@ def _propagate(layers: Layers, first: int, state: _Batch):
         if k == last:
             break
         # a sum of g terms errs by at most γ_g of the true sum (g: the rows the box uses, the rest are zero)
-        used = sum(blocks, np.full(batch, state.n_in))
+        used = _rows_in_blocks(state.n_in, blocks, batch)
         radius = np.abs(generators).sum(axis=0).astype(np.float64) * (1 + 2 * _gamma(used, unit))[:, None]
         l = np.maximum(centre - radius - error, interval[0])
         u = np.minimum(centre + radius + error, interval[1])
