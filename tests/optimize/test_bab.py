@@ -10,12 +10,13 @@ from tests._nets import random_network
 from verigan import InputError
 from verigan.networks import Network
 from verigan.optimize import maximize
+from verigan.optimize.bab import BRANCHING, branching_score
 
 
 @settings(max_examples=20, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
-    branching=st.sampled_from(["attribution", "sensitivity", "widest"]),
+    branching=st.sampled_from(BRANCHING),
     alpha_steps=st.sampled_from([0, 5]),
 )
 def test_interval_contains_milp_optimum_and_is_within_tol(seed, branching, alpha_steps):
@@ -70,6 +71,15 @@ def test_more_splits_never_loosen_the_bound(rng):
     tight = maximize(net, lo, hi, np.ones(1), tol=1e-9, max_splits=400)
     assert np.all(tight.bound <= loose.bound + 1e-9)
     assert np.all(tight.value >= loose.value - 1e-9)
+
+
+def test_mixed_branching_weighs_both_sensitivities_equally():
+    attribution = np.array([[3.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    smear = np.array([[0.0, 2.0, 2.0], [1.0, 3.0, 0.0]])
+    score = branching_score("mixed", attribution, smear)
+    # shares: (0.75, 0.25, 0) + (0, 0.5, 0.5); a box without relaxation error goes by its smear alone
+    np.testing.assert_allclose(score, [[0.75, 0.75, 0.5], [0.25, 0.75, 0.0]])
+    assert BRANCHING[0] == "mixed"
 
 
 def test_bad_arguments():

@@ -13,6 +13,7 @@ import numpy as np
 from verigan._errors import InputError, StoreError
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.cli._options import load_network, network_conventions, progress_bar
+from verigan.optimize.bab import BRANCHING
 
 BOUNDS_VERSION = 3
 
@@ -103,10 +104,10 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 @click.option("--max-splits", type=int, default=1000, show_default=True, help="Bisections per bound.")
 @click.option(
     "--branching",
-    type=click.Choice(["attribution", "sensitivity", "widest"]),
-    default="attribution",
+    type=click.Choice(BRANCHING),
+    default=BRANCHING[0],
     show_default=True,
-    help="Input to bisect: most relaxation error, largest smear, or widest.",
+    help="Input to bisect: most relaxation error and smear together, most relaxation error, largest smear, or widest.",
 )
 @click.option(
     "--alpha-steps",

@@ -31,7 +31,26 @@ from verigan.bounds.base import Layers, check_boxes, similar_sizes, widen
 from verigan.bounds.linear import ALPHA_STEPS, objective_upper
 from verigan.networks.network import Network
 
-BRANCHING = ("attribution", "sensitivity", "widest")
+BRANCHING = ("mixed", "attribution", "sensitivity", "widest")
+"""Branching rules; the first is the default."""
+
+
+def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array:
+    """Per-input score ``(B, n)`` of a sub-box; the input with the highest is bisected (``"widest"`` is scored
+    by `maximize` itself).
+
+    ``"mixed"`` adds the two sensitivities as shares of their box's total, so each counts as much: on the
+    published network it spent 4-5% fewer splits than attribution alone and halved the bounds left more than
+    1e-2 from their best value at the default budget (256 and 96 cells).
+    """
+    if rule == "attribution":
+        return attribution
+    if rule == "sensitivity":
+        return smear
+    if rule == "mixed":
+        share = [x / np.maximum(x.sum(axis=1, keepdims=True), 1e-300) for x in (attribution, smear)]
+        return share[0] + share[1]
+    return attribution
 
 
 @dataclass(frozen=True)
@@ -120,7 +139,7 @@ def maximize(
     *,
     tol: float = 1e-4,
     max_splits: int = 1000,
-    branching: str = "attribution",
+    branching: str = BRANCHING[0],
     alpha_steps: int = ALPHA_STEPS,
     batch_size: int = 128,
     max_active: int = 1024,
@@ -137,8 +156,8 @@ def maximize(
         max_splits: bisections per problem (the paper's budget: 1000).
         branching: ``"attribution"`` (the input owed the most relaxation error in the box's bound, see
             `verigan.bounds.linear.backward`), ``"sensitivity"`` (largest smear: gradient bound x width, as
-            ReluVal) or ``"widest"``
-            (largest width relative to the problem's box). Attribution measured best on the published network.
+            ReluVal), ``"mixed"`` (both, as shares of their box's total; `branching_score`) or ``"widest"``
+            (largest width relative to the problem's box). Mixed measured best on the published network.
         alpha_steps: steps of optimisation of the backward pass's lower slopes per sub-box (α-CROWN; 0 is
             CROWN's adaptive slopes). 5 doubled the bounds converged at the default budget on the published
             network at about the same time per cell.
@@ -168,6 +187,7 @@ def maximize(
     lower, upper = check_boxes(network, lower, upper)
     layers = Layers.of(network)
     fused = network.fused()
+    smear = branching in ("sensitivity", "mixed")
     n_problems, n = lower.shape
     c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
     root_width = np.where(upper > lower, upper - lower, 1.0)
@@ -203,10 +223,10 @@ def maximize(
                 c[owner[e]],
                 alpha_steps,
                 above,
-                branching == "sensitivity",
+                smear,
                 None if start is None else start[e],
             )
-            sensitivity = ob.gradient * (hi[e] - lo[e]) if branching == "sensitivity" else ob.attribution
+            sensitivity = branching_score(branching, ob.attribution, ob.gradient * (hi[e] - lo[e]) if smear else None)
             ub[e], score[e], direction[e], found[e], offset[e] = (
                 ob.bound,
                 sensitivity,

@@ -12,7 +12,7 @@ from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.networks.network import Network
-from verigan.optimize.bab import OptimizeResult, maximize
+from verigan.optimize.bab import BRANCHING, OptimizeResult, maximize
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ def control_bounds(
     latent_bound: float = 0.8,
     tol: float = 1e-4,
     max_splits: int = 1000,
-    branching: str = "attribution",
+    branching: str = BRANCHING[0],
     alpha_steps: int = ALPHA_STEPS,
     batch_size: int = 128,
     max_active: int = 1024,

@@ -56,6 +56,7 @@ import numpy as np
 
 from verigan._errors import ProblemError
 from verigan.bounds.linear import ALPHA_STEPS
+from verigan.optimize.bab import BRANCHING
 
 EMBEDDED = "embedded:"
 TAXI = "taxi"
@@ -85,7 +86,7 @@ class Settings:
 
     tol: float = 0.01
     max_splits: int = 250
-    branching: str = "attribution"
+    branching: str = BRANCHING[0]
     alpha_steps: int = ALPHA_STEPS
     batch_size: int = 128
     chunk_size: int = 64
@@ -321,7 +322,7 @@ def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
         ("batch_size", s.batch_size >= 2),
         ("chunk_size", s.chunk_size >= 1),
         ("grid_exit", s.grid_exit in ("clamp", "fail")),
-        ("branching", s.branching in ("attribution", "sensitivity", "widest")),
+        ("branching", s.branching in BRANCHING),
         ("alpha_steps", s.alpha_steps >= 0),
         ("recall_images", s.recall_images >= 0),
         ("recall_tol", s.recall_tol > 0),
