@@ -268,7 +268,8 @@ class ObjectiveBound:
     ``slopes`` ``(B, sum n_k)`` the best lower slopes the search found, per hidden neuron (CROWN's adaptive
     ones where it did not run): a warm start for sub-boxes (``start`` of `objective_upper`). ``direction . x +
     offset`` bounds ``c . f(x)`` on the whole box (CROWN's linear bound, margin included), so it bounds every
-    sub-box too.
+    sub-box too. ``gradient`` and ``attribution`` are zero for boxes whose bound is at most ``above`` (see
+    `objective_upper`): branch and bound prunes them and never reads their scores.
     """
 
     bound: Array
@@ -296,9 +297,10 @@ def objective_upper(
         lower, upper: boxes ``(B, n)`` (already inside the network's domain).
         c: objective coefficients ``(B, m)`` (e.g. +1 to maximise, -1 to minimise a single output).
         alpha_steps: steps of `optimized_slopes` for the backward pass (0: CROWN's adaptive slopes).
-        above: optional ``(B,)``: optimise slopes only where CROWN's bound exceeds it (branch and bound passes
-            the value a box must beat to stay open; below it, a tighter bound changes nothing).
-        gradient: also bound the objective's input gradient (`gradient_bound`; only smear branching uses it).
+        above: optional ``(B,)``: optimise slopes only where CROWN's bound exceeds it, and compute the branching
+            scores (``gradient``, ``attribution``) only where the bound does (branch and bound passes the value a
+            box must beat to stay open; below it, a tighter bound or a score changes nothing).
+        gradient: also bound the objective's input gradient (`gradient_bound`; smear and mixed branching use it).
         start: optional ``(B, sum n_k)`` lower slopes in [0, 1] to start the slope search from (α-CROWN's warm
             start: the slopes found for each box's parent, `ObjectiveBound.slopes`).
 
@@ -333,8 +335,13 @@ class Enclosure:
     ) -> ObjectiveBound:
         """`objective_upper` for objectives ``c`` ``(B, m)`` on this pass's boxes (``above``, ``gradient``,
         ``start``: see there)."""
-        bound, lam, attribution, slopes, offset = self._objective(c, alpha_steps, True, above, start)
-        g = gradient_bound(self.layers, self.zonotope.preactivations, c) if gradient else None
+        bound, lam, attribution, slopes, offset, kept = self._objective(c, alpha_steps, True, above, start)
+        g = None
+        if gradient:
+            g = np.zeros_like(lam)
+            g[kept] = gradient_bound(
+                self.layers, [(l[kept], u[kept]) for l, u in self.zonotope.preactivations], c[kept]
+            )
         return ObjectiveBound(bound, g, lam, attribution, slopes, offset)
 
     def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:
@@ -343,39 +350,48 @@ class Enclosure:
 
     def _objective(self, c: Array, alpha_steps: int, attribute: bool = False, above=None, start=None):
         """(bound ``(B,)``, CROWN's map on ``x`` ``(B, n)``, attribution ``(B, n)``, lower slopes
-        ``(B, sum n_k)``, offset ``(B,)`` of the linear bound) for objectives ``c``; the last three only with
-        ``attribute`` (None otherwise).
+        ``(B, sum n_k)``, offset ``(B,)`` of the linear bound, indices of the boxes whose bound exceeds
+        ``above``) for objectives ``c``; the last four only with ``attribute`` (None otherwise).
 
         Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None),
-        starting from ``start`` when given.
+        starting from ``start`` when given; attribution is computed only for boxes whose bound exceeds it
+        (zero elsewhere: branch and bound prunes those boxes, their scores are never read).
         """
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
-        radius = zp.input_radius if attribute else None
         rows = _Rows.of(zp.preactivations, lower, upper, c)
-        crown, lam, *attribution = rows.backward(layers, radius)
+        radius = zp.input_radius if attribute else None
+        tune = bool(alpha_steps and rows.relaxations)
+        crown, lam, *first = rows.backward(layers, None if tune else radius)
         slopes = None  # what branch and bound hands to sub-boxes; `objective_bound` needs only the bound
+        attribution = None
         if attribute:
             slopes = np.concatenate([r.lower_slope for r in rows.relaxations] or [np.zeros((c.shape[0], 0))], 1)
+            attribution = np.zeros(lower.shape) if tune else first[0][:, 0]
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
-        if alpha_steps and todo.size and rows.relaxations:
+        if tune and todo.size:
             part = rows.boxes(todo)
             tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo])
             tuned = part.backward(layers, None if radius is None else [r[todo] for r in radius], tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
-            for whole, piece in zip((crown, lam, *attribution), tuned, strict=True):
-                whole[todo[better]] = piece[better]
-            if slopes is not None:
+            crown[todo[better]], lam[todo[better]] = tuned[0][better], tuned[1][better]
+            if attribute:
+                attribution[todo[better]] = tuned[2][better, 0]
                 slopes[todo] = np.concatenate(tuned_slopes, axis=1)
+            adaptive = todo[~better]  # their bound is CROWN's: so is their attribution
+            if attribute and adaptive.size:
+                attribution[adaptive] = rows.boxes(adaptive).backward(layers, [r[adaptive] for r in radius])[2][:, 0]
         interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
             np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
         ).sum(axis=1)
         bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
         lam = lam[:, 0, :]
         if not attribute:
-            return widen(bound, bound)[1], lam, None, None, None
+            return widen(bound, bound)[1], lam, None, None, None, None
         offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
-        return widen(bound, bound)[1], lam, attribution[0][:, 0, :], slopes, widen(offset, offset)[1]
+        bound = widen(bound, bound)[1]
+        kept = np.arange(c.shape[0]) if above is None else np.flatnonzero(bound > above)
+        return bound, lam, attribution, slopes, widen(offset, offset)[1], kept
 
 
 @dataclass(frozen=True)
