@@ -194,8 +194,11 @@ def _propagate(layers: Layers, first: int, state: _Batch):
                 return _join(preactivations, input_radius, parts, batch)
         w, b, w_abs = layers.weights[k], layers.biases[k], layers.abs_weights[k]
         m = w.shape[0]
-        centre = centre @ w.T + b
-        error = (error + _gamma(w.shape[1], unit) * radius) @ w_abs.T
+        # the zonotope's centre and the interval pass's centre in one product, their radii in another
+        centres = np.concatenate([centre, (post_l + post_u) / 2]) @ w.T + b
+        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, (post_u - post_l) / 2]) @ w_abs.T
+        centre, error = centres[:batch], radii[:batch]
+        interval = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:])
         g = generators.shape[0]
         extra = 0 if pending is None else pending[0].shape[0]
         out = np.empty((g + extra, batch, m), dtype=dtype)
@@ -205,9 +208,6 @@ def _propagate(layers: Layers, first: int, state: _Batch):
             np.multiply(cast.transposed[k][neuron], mu[:, :, None], out=out[g:])
             blocks.append(counts)
         generators = out
-        box_centre = ((post_l + post_u) / 2) @ w.T + b
-        box_radius = ((post_u - post_l) / 2) @ w_abs.T
-        interval = (box_centre - box_radius, box_centre + box_radius)
         if k == last:
             break
         # a sum of g terms errs by at most γ_g of the true sum (g: the rows the box uses, the rest are zero)
