@@ -179,17 +179,19 @@ def test_regrouped_zonotope_pass_equals_the_whole_batch_pass(seed):
         np.testing.assert_allclose(grouped.input_radius[-1][i], alone.input_radius[-1][0], rtol=1e-12, atol=1e-12)
 
 
-def test_regrouping_happens_on_mixed_batches(rng, monkeypatch):
+def test_error_generators_are_one_per_unstable_neuron_of_each_box(rng):
     import verigan.bounds.zonotope as zonotope
 
-    calls = []
-    original = zonotope._Batch.subset
-    monkeypatch.setattr(zonotope._Batch, "subset", lambda self, sel: calls.append(sel.size) or original(self, sel))
     net = random_network(rng, [3, 32, 32, 32, 1])
     lo = rng.uniform(-1, 1, (64, 3))
     width = np.where(np.arange(64)[:, None] < 32, 1e-4, 2.0)  # half tiny (stable), half wide
-    zonotope.propagate_zonotope(Layers.of(net), lo, lo + width)
-    assert calls and min(calls) >= zonotope.MIN_GROUP
+    zp = zonotope.propagate_zonotope(Layers.of(net), lo, lo + width)
+    unstable = sum(((l < 0) & (u > 0)).sum(axis=1) for l, u in zp.preactivations)
+    # rows beyond a box's own count are padding (zero): no box is charged for another's unstable neurons
+    for i in range(64):
+        assert np.all(zp.generators[i, 3 + unstable[i] :] == 0)
+    assert zp.generators.shape[1] == 3 + unstable.max()
+    assert unstable[:32].max() < unstable[32:].min()
 
 
 def test_attribution_is_a_nonnegative_share_of_the_relaxation_error(rng):
