@@ -88,23 +88,6 @@ class _Rows:
             self.rad[i],
         )
 
-    def single(self) -> _Rows:
-        """These rows in float32 for `recursion` (the relaxations rounded from float64's; the pre-activation
-        bounds and unstable sets, which it does not read, kept as they are)."""
-        f32 = np.float32
-        return _Rows(
-            self.q,
-            self.top.astype(f32),
-            self.bounds,
-            [
-                Relaxation(*(x.astype(f32) for x in (r.upper_slope, r.upper_offset, r.lower_slope)))
-                for r in self.relaxations
-            ],
-            self.unstable,
-            self.mid.astype(f32),
-            self.rad.astype(f32),
-        )
-
     def recursion(self, layers: Layers, slopes: list):
         """CROWN's recursion with these lower slopes: the bound per row, the coefficients on each hidden
         layer's outputs, and the linear map on ``x``."""
@@ -149,42 +132,68 @@ class _Rows:
         (as float64, in [0, 1]; not compared with CROWN's adaptive ones, which callers do in float64).
 
         The search starts from DeepZ's slopes ``u / (u - l)``, or from ``start`` ``(rows, sum n_k)`` (slopes in
-        [0, 1] for every hidden neuron, e.g. those found for a parent box) on the unstable neurons.
+        [0, 1] for every hidden neuron, e.g. those found for a parent box) on the unstable neurons. Only the
+        unstable neurons have a slope to search (a few of each layer's on small boxes), so the search keeps
+        them as flat lists (``where``) and passes stable neurons through as a 0/1 mask: the dense passes per
+        layer and step are the two matrix products and one mask.
         """
-        rows, single = self.single(), layers.single
-        relaxations = rows.relaxations
-        unstable = [m.astype(np.float32) for m in rows.unstable]
+        f32, single = np.float32, layers.single
+        top, mid, rad = self.top.astype(f32), self.mid.astype(f32), self.rad.astype(f32)
+        n_rows = top.shape[0]
+        active = [(l >= 0).astype(f32) for l, _ in self.bounds]
+        where = [np.nonzero(m) for m in self.unstable]
+        upper_slope = [r.upper_slope[w].astype(f32) for r, w in zip(self.relaxations, where, strict=True)]
+        upper_offset = [r.upper_offset[w].astype(f32) for r, w in zip(self.relaxations, where, strict=True)]
         if start is None:
-            init = [r.upper_slope for r in relaxations]
+            slopes = [x.copy() for x in upper_slope]
         else:
-            init = np.split(start.astype(np.float32), np.cumsum([r.lower_slope.shape[1] for r in relaxations])[:-1], 1)
-        slopes = [r.lower_slope + m * (x - r.lower_slope) for m, r, x in zip(unstable, relaxations, init, strict=True)]
+            parts = np.split(start, np.cumsum([a.shape[1] for a in active])[:-1], axis=1)
+            slopes = [x[w].astype(f32) for x, w in zip(parts, where, strict=True)]
         first = [np.zeros_like(x) for x in slopes]
         second = [np.zeros_like(x) for x in slopes]
         for step in range(steps + 1):
-            bound, tape, lam = rows.recursion(single, slopes)
+            # CROWN's recursion with these slopes (as `recursion`, on the unstable entries only)
+            constant = top @ single.biases[-1]
+            lam = top @ single.weights[-1]
+            tape = [None] * len(slopes)
+            for k in range(len(slopes) - 1, -1, -1):
+                tape[k] = lam
+                row, col = where[k]
+                x = lam[row, col]
+                out = lam * active[k]
+                out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k])
+                lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], n_rows).astype(f32)
+                constant = constant + lifted + out @ single.biases[k]
+                lam = out @ single.weights[k]
+            bound = constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1)
             if step == 0:
                 best, best_bound = [x.copy() for x in slopes], bound
-            better = np.flatnonzero(bound < best_bound)
-            best_bound[better] = bound[better]
-            for x, b in zip(slopes, best, strict=True):
-                b[better] = x[better]
+            better = bound < best_bound
+            best_bound = np.where(better, bound, best_bound)
+            best = [np.where(better[w[0]], x, b) for x, b, w in zip(slopes, best, where, strict=True)]
             if step == steps:
                 break
-            # reverse: d bound / d slopes, from the input side up (stable neurons get zero gradient, stay put)
-            grad = rows.mid + np.sign(lam) * rows.rad
+            # reverse: d bound / d slopes, from the input side up (stable neurons have no slope)
+            grad = mid + np.sign(lam) * rad
             for k in range(len(slopes)):
-                r, lam_k = relaxations[k], tape[k]
+                row, col = where[k]
                 g_pre = grad @ single.transposed[k] + single.biases[k]
-                g_slope = g_pre * np.minimum(lam_k, 0) * unstable[k]
-                pos = (lam_k > 0).astype(np.float32)
-                grad = g_pre * (slopes[k] + pos * (r.upper_slope - slopes[k])) + pos * r.upper_offset
+                g, x = g_pre[row, col], tape[k][row, col]
+                positive = x > 0
+                grad = g_pre * active[k]
+                grad[row, col] = np.where(positive, g * upper_slope[k] + upper_offset[k], g * slopes[k])
+                g_slope = np.where(positive, 0, g * x)
                 first[k] = 0.9 * first[k] + 0.1 * g_slope
                 second[k] = 0.999 * second[k] + 0.001 * g_slope**2
                 m_hat = first[k] / (1 - 0.9 ** (step + 1))
                 v_hat = second[k] / (1 - 0.999 ** (step + 1))
                 slopes[k] = np.clip(slopes[k] - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0)
-        return [np.clip(b.astype(np.float64), 0.0, 1.0) for b in best]
+        found = []
+        for r, w, b in zip(self.relaxations, where, best, strict=True):
+            dense = r.lower_slope.copy()
+            dense[w] = np.clip(b.astype(np.float64), 0.0, 1.0)
+            found.append(dense)
+        return found
 
 
 def backward(
