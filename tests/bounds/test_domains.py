@@ -318,3 +318,24 @@ def test_linear_bound_of_an_objective_holds_on_every_sub_box(seed, steps):
     linear = ob.offset + (ob.direction * np.where(ob.direction > 0, sub_hi, sub_lo)).sum(axis=1)
     for i in range(4):
         assert linear[i] >= milp_maximum(net, sub_lo[i], sub_hi[i], c[i]) - 1e-9
+
+
+def test_zonotope_without_the_interval_pass_is_sound_and_reports_no_interval(rng):
+    from verigan.bounds.zonotope import propagate_zonotope
+
+    net = random_network(rng, [3, 16, 16, 2])
+    lo, hi = _boxes(rng, 6, 3, 0.5)
+    layers = Layers.of(net)
+    bare = propagate_zonotope(layers, lo, hi, np.float32, interval=False)
+    full = propagate_zonotope(layers, lo, hi, np.float32)
+    assert bare.interval is None and full.interval is not None
+    x = lo[:, None, :] + rng.random((6, 2000, 3)) * (hi - lo)[:, None, :]
+    y = net.evaluate(x.reshape(-1, 3)).reshape(6, 2000, 2)
+    low, high = bare.output_bounds()
+    assert np.all(low[:, None, :] <= y) and np.all(y <= high[:, None, :])
+    h = (
+        np.maximum(x.reshape(-1, 3) @ layers.weights[0].T + layers.biases[0], 0) @ layers.weights[1].T
+        + layers.biases[1]
+    )
+    l, u = bare.preactivations[1]
+    assert np.all(l[:, None, :] <= h.reshape(6, 2000, -1)) and np.all(h.reshape(6, 2000, -1) <= u[:, None, :])

@@ -314,12 +314,13 @@ def objective_upper(
             start: the slopes found for each box's parent, `ObjectiveBound.slopes`).
 
     Returns:
-        `ObjectiveBound`: the best of the DeepZ, CROWN and interval bounds, widened by the rounding margin;
+        `ObjectiveBound`: the better of the DeepZ and CROWN bounds, widened by the rounding margin;
         ``gradient * width`` is ReluVal's smear and ``attribution`` the relaxation error per input, the two
         sensitivities branch and bound can branch on. The DeepZ pass runs with float32 generators (sound: its
-        rounding is accounted for), the backward pass in float64.
+        rounding is accounted for) and without the interval pass (on branch and bound's small boxes that cost
+        4% more time than the 1% of splits it saved), the backward pass in float64.
     """
-    zp = propagate_zonotope(layers, lower, upper, np.float32)
+    zp = propagate_zonotope(layers, lower, upper, np.float32, interval=False)
     return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient, start)
 
 
@@ -390,10 +391,11 @@ class Enclosure:
             adaptive = todo[~better]  # their bound is CROWN's: so is their attribution
             if attribute and adaptive.size:
                 attribution[adaptive] = rows.boxes(adaptive).backward(layers, [r[adaptive] for r in radius])[2][:, 0]
-        interval = (c[:, 0] * (zp.interval[0] + zp.interval[1]) / 2).sum(axis=1) + (
-            np.abs(c[:, 0]) * (zp.interval[1] - zp.interval[0]) / 2
-        ).sum(axis=1)
-        bound = np.minimum(np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0]), interval)
+        bound = np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0])
+        if zp.interval is not None:
+            low, high = zp.interval
+            interval = (c[:, 0] * (low + high) / 2).sum(axis=1) + (np.abs(c[:, 0]) * (high - low) / 2).sum(axis=1)
+            bound = np.minimum(bound, interval)
         lam = lam[:, 0, :]
         if not attribute:
             return widen(bound, bound)[1], lam, None, None, None, None

@@ -44,7 +44,8 @@ class ZonotopePass:
     """Pre-activation bounds of the hidden layers, the output zonotope, and the output's interval bounds.
 
     Every pre-activation bound is intersected with interval arithmetic run alongside on the tightened
-    bounds, so no bound here is looser than `Interval`'s. ``input_radius[k]`` ``(B, n_in, n_k)`` is the part of
+    bounds, so no bound here is looser than `Interval`'s (unless the pass skipped it: ``interval`` is then
+    None). ``input_radius[k]`` ``(B, n_in, n_k)`` is the part of
     hidden layer ``k``'s radius owed to each input's own generator (what bisecting that input would halve).
     The first ``len(input_dims)`` generators are those of the inputs ``input_dims`` (inputs of zero width in
     every box have none); the rest are error terms. The output lies in ``centre + generators^T e`` widened by
@@ -54,17 +55,17 @@ class ZonotopePass:
     preactivations: list[tuple[Array, Array]]
     centre: Array
     generators: Array
-    interval: tuple[Array, Array]
+    interval: tuple[Array, Array] | None
     input_radius: list[Array]
     input_dims: Array
     error: Array
 
     def output_bounds(self) -> tuple[Array, Array]:
         radius = np.abs(self.generators).sum(axis=1, dtype=np.float64) + self.error
-        return (
-            np.maximum(self.centre - radius, self.interval[0]),
-            np.minimum(self.centre + radius, self.interval[1]),
-        )
+        lower, upper = self.centre - radius, self.centre + radius
+        if self.interval is None:
+            return lower, upper
+        return np.maximum(lower, self.interval[0]), np.minimum(upper, self.interval[1])
 
 
 @dataclass
@@ -124,7 +125,9 @@ def input_half_widths(lower: Array, upper: Array, dtype=np.float64) -> Array:
     return up.astype(np.float64)
 
 
-def propagate_zonotope(layers: Layers, lower: Array, upper: Array, dtype=np.float64) -> ZonotopePass:
+def propagate_zonotope(
+    layers: Layers, lower: Array, upper: Array, dtype=np.float64, interval: bool = True
+) -> ZonotopePass:
     """DeepZ through every layer; hidden pre-activation bounds are kept for CROWN's backward pass.
 
     The input generators are stored generator-first, ``(n_in, B, n)``; the error generators are ragged
@@ -135,6 +138,9 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array, dtype=np.floa
 
     ``dtype`` is the generators' type: ``np.float64``, or ``np.float32``, whose products run 2-3x faster (its
     rounding is accounted for in the bounds, see the module docstring; branch and bound uses it).
+    ``interval=False`` skips the interval pass (`ZonotopePass.interval` is then None): on small boxes it
+    rarely tightens a bound, and its two float64 products per layer cost as much as the zonotope's centre and
+    rounding radius.
     """
     batch, n = lower.shape
     dims = np.flatnonzero((upper > lower).any(axis=0))
@@ -153,10 +159,15 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array, dtype=np.floa
         w, b, w_abs = layers.weights[k], layers.biases[k], layers.abs_weights[k]
         m = w.shape[0]
         # the zonotope's centre and the interval pass's centre in one product, their radii in another
-        centres = np.concatenate([centre, (post_l + post_u) / 2]) @ w.T + b
-        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, (post_u - post_l) / 2]) @ w_abs.T
+        box = [(post_l + post_u) / 2] if interval else []
+        centres = np.concatenate([centre, *box]) @ w.T + b
+        box = [(post_u - post_l) / 2] if interval else []
+        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, *box]) @ w_abs.T
         centre, error = centres[:batch], radii[:batch]
-        interval = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:])
+        if interval:
+            bounds = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:])
+        else:
+            bounds = (np.full_like(centre, -np.inf), np.full_like(centre, np.inf))
         inputs = (inputs.reshape(dims.size * batch, -1) @ cast.weights[k].T).reshape(dims.size, batch, m)
         errors.rows = errors.rows @ cast.weights[k].T
         if pending is not None:
@@ -169,8 +180,8 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array, dtype=np.floa
         total = np.abs(inputs).sum(axis=0)
         errors.abs_sum_into(total)
         radius = total.astype(np.float64) * (1 + 2 * _gamma(used, unit))[:, None]
-        l = np.maximum(centre - radius - error, interval[0])
-        u = np.minimum(centre + radius + error, interval[1])
+        l = np.maximum(centre - radius - error, bounds[0])
+        u = np.minimum(centre + radius + error, bounds[1])
         preactivations.append((l, u))
         input_radius.append(np.abs(np.swapaxes(inputs, 0, 1), dtype=np.float64))
         centre, pending, error, radius = _relu(centre, inputs, errors, l, u, error, radius, unit)
@@ -181,7 +192,7 @@ def propagate_zonotope(layers: Layers, lower: Array, upper: Array, dtype=np.floa
         for f, r in zip(full, input_radius, strict=True):
             f[:, dims] = r
     generators = errors.padded(dims.size, inputs)
-    return ZonotopePass(preactivations, centre, generators, interval, full, dims, error)
+    return ZonotopePass(preactivations, centre, generators, bounds if interval else None, full, dims, error)
 
 
 def _gamma(n, unit: float):
