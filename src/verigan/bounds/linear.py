@@ -15,6 +15,7 @@ when 0 <= a <= 1.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -88,20 +89,37 @@ class _Rows:
             self.rad[i],
         )
 
+    @cached_property
+    def sparse(self) -> tuple[list, list, list, list]:
+        """Per hidden layer: the 0/1 mask of active neurons ``(rows, n_k)``, the unstable entries ``(row, col)``
+        and their upper lines' slopes and offsets (flat). Stable neurons pass a coefficient through or stop it;
+        only the unstable ones (a few per layer on small boxes) need a relaxation."""
+        where = [np.nonzero(m) for m in self.unstable]
+        return (
+            [(l >= 0).astype(l.dtype) for l, _ in self.bounds],
+            where,
+            [r.upper_slope[w] for r, w in zip(self.relaxations, where, strict=True)],
+            [r.upper_offset[w] for r, w in zip(self.relaxations, where, strict=True)],
+        )
+
     def recursion(self, layers: Layers, slopes: list):
-        """CROWN's recursion with these lower slopes: the bound per row, the coefficients on each hidden
-        layer's outputs, and the linear map on ``x``."""
+        """CROWN's recursion with these lower slopes (dense, one ``(rows, n_k)`` per layer; only the unstable
+        neurons' are read): the bound per row, the coefficients on each hidden layer's outputs, and the
+        linear map on ``x``."""
+        active, where, upper_slope, upper_offset = self.sparse
+        n_rows = self.top.shape[0]
         constant = self.top @ layers.biases[-1]
         lam = self.top @ layers.weights[-1]
         tape = [None] * len(slopes)
         for k in range(len(slopes) - 1, -1, -1):
-            r = self.relaxations[k]
             tape[k] = lam
-            pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
-            constant = constant + (pos * r.upper_offset).sum(axis=1)
-            lam = pos * r.upper_slope + neg * slopes[k]
-            constant = constant + lam @ layers.biases[k]
-            lam = lam @ layers.weights[k]
+            row, col = where[k]
+            x = lam[row, col]
+            out = lam * active[k]
+            out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k][row, col])
+            lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], n_rows)
+            constant = constant + lifted + out @ layers.biases[k]
+            lam = out @ layers.weights[k]
         return constant + (lam * self.mid).sum(axis=1) + (np.abs(lam) * self.rad).sum(axis=1), tape, lam
 
     def backward(self, layers: Layers, input_radius=None, lower_slopes=None):
@@ -117,15 +135,18 @@ class _Rows:
         bound, lam = bound.reshape(batch, q), lam.reshape(batch, q, n)
         if input_radius is None:
             return bound, lam
-        attribution = np.zeros((batch, q, n))
+        _, where, _, upper_offset = self.sparse
+        attribution = np.zeros((batch * q, n))
         for k, lam_k in enumerate(tape):
-            (l, u), r, m, a = self.bounds[k], self.relaxations[k], self.unstable[k], slopes[k]
+            (l, u), (row, col) = self.bounds[k], where[k]
+            x, a, lo, hi = lam_k[row, col], slopes[k][row, col], l[row, col], u[row, col]
             # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1-a) u, -a l)
-            lower_gap = np.maximum((1 - a) * u, -a * l) * m
-            error = (np.maximum(lam_k, 0) * r.upper_offset - np.minimum(lam_k, 0) * lower_gap).reshape(batch, q, -1)
-            share = input_radius[k] / np.maximum(input_radius[k].sum(axis=1, keepdims=True), 1e-300)
-            attribution += error @ np.swapaxes(share, 1, 2)
-        return bound, lam, attribution
+            error = np.maximum(x, 0) * upper_offset[k] - np.minimum(x, 0) * np.maximum((1 - a) * hi, -a * lo)
+            part = input_radius[k][row // q, :, col]  # (entries, n): each input's share of the neuron's radius
+            share = part / np.maximum(part.sum(axis=1, keepdims=True), 1e-300)
+            for d in range(n):
+                attribution[:, d] += np.bincount(row, error * share[:, d], batch * q)
+        return bound, lam, attribution.reshape(batch, q, n)
 
     def search_slopes(self, layers: Layers, steps: int, start: Array | None = None) -> list[Array]:
         """The best lower slopes projected Adam finds in ``steps`` steps, in float32, per layer ``(rows, n_k)``
@@ -140,10 +161,10 @@ class _Rows:
         f32, single = np.float32, layers.single
         top, mid, rad = self.top.astype(f32), self.mid.astype(f32), self.rad.astype(f32)
         n_rows = top.shape[0]
-        active = [(l >= 0).astype(f32) for l, _ in self.bounds]
-        where = [np.nonzero(m) for m in self.unstable]
-        upper_slope = [r.upper_slope[w].astype(f32) for r, w in zip(self.relaxations, where, strict=True)]
-        upper_offset = [r.upper_offset[w].astype(f32) for r, w in zip(self.relaxations, where, strict=True)]
+        active, where, upper_slope, upper_offset = self.sparse
+        active, upper_slope, upper_offset = (
+            [x.astype(f32) for x in part] for part in (active, upper_slope, upper_offset)
+        )
         if start is None:
             slopes = [x.copy() for x in upper_slope]
         else:
