@@ -23,6 +23,7 @@ from verigan.bounds import Layers, Zonotope
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.networks import PUBLISHED_INPUT_SCALE, load_nnet
 from verigan.optimize import cell_boxes, control_bounds
+from verigan.optimize.bab import BRANCHING
 
 NETWORK = Path(__file__).resolve().parents[2] / "shared" / "models" / "published" / "full_mlp_supervised.nnet"
 
@@ -76,7 +77,7 @@ def main():
     ap.add_argument("--budgets", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--budget-cells", type=int, default=8)
     ap.add_argument("--max-splits", type=int, default=1000)
-    ap.add_argument("--branching", default="attribution")
+    ap.add_argument("--branching", default=BRANCHING[0], choices=BRANCHING)
     ap.add_argument("--alpha-steps", type=int, default=ALPHA_STEPS)
     ap.add_argument("--workers", type=int, default=2, help="processes for verigan's run (one BLAS thread each)")
     ap.add_argument("--compare", action="store_true", help="also run CROWN slopes + smear branching on the cells")
