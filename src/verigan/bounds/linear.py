@@ -107,20 +107,8 @@ class _Rows:
         neurons' are read): the bound per row, the coefficients on each hidden layer's outputs, and the
         linear map on ``x``."""
         active, where, upper_slope, upper_offset = self.sparse
-        n_rows = self.top.shape[0]
-        constant = self.top @ layers.biases[-1]
-        lam = self.top @ layers.weights[-1]
-        tape = [None] * len(slopes)
-        for k in range(len(slopes) - 1, -1, -1):
-            tape[k] = lam
-            row, col = where[k]
-            x = lam[row, col]
-            out = lam * active[k]
-            out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k][row, col])
-            lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], n_rows)
-            constant = constant + lifted + out @ layers.biases[k]
-            lam = out @ layers.weights[k]
-        return constant + (lam * self.mid).sum(axis=1) + (np.abs(lam) * self.rad).sum(axis=1), tape, lam
+        flat = [x[w] for x, w in zip(slopes, where, strict=True)]
+        return _recursion(layers, self.top, self.mid, self.rad, active, where, upper_slope, upper_offset, flat)
 
     def backward(self, layers: Layers, input_radius=None, lower_slopes=None):
         """`backward` on these rows (``lower_slopes`` one ``(rows, n_k)`` array per layer)."""
@@ -160,7 +148,6 @@ class _Rows:
         """
         f32, single = np.float32, layers.single
         top, mid, rad = self.top.astype(f32), self.mid.astype(f32), self.rad.astype(f32)
-        n_rows = top.shape[0]
         active, where, upper_slope, upper_offset = self.sparse
         active, upper_slope, upper_offset = (
             [x.astype(f32) for x in part] for part in (active, upper_slope, upper_offset)
@@ -173,20 +160,7 @@ class _Rows:
         first = [np.zeros_like(x) for x in slopes]
         second = [np.zeros_like(x) for x in slopes]
         for step in range(steps + 1):
-            # CROWN's recursion with these slopes (as `recursion`, on the unstable entries only)
-            constant = top @ single.biases[-1]
-            lam = top @ single.weights[-1]
-            tape = [None] * len(slopes)
-            for k in range(len(slopes) - 1, -1, -1):
-                tape[k] = lam
-                row, col = where[k]
-                x = lam[row, col]
-                out = lam * active[k]
-                out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k])
-                lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], n_rows).astype(f32)
-                constant = constant + lifted + out @ single.biases[k]
-                lam = out @ single.weights[k]
-            bound = constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1)
+            bound, tape, lam = _recursion(single, top, mid, rad, active, where, upper_slope, upper_offset, slopes)
             if step == 0:
                 best, best_bound = [x.copy() for x in slopes], bound
             better = bound < best_bound
@@ -215,6 +189,27 @@ class _Rows:
             dense[w] = np.clip(b.astype(np.float64), 0.0, 1.0)
             found.append(dense)
         return found
+
+
+def _recursion(layers: Layers, top, mid, rad, active, where, upper_slope, upper_offset, slopes):
+    """CROWN's recursion on rows ``top`` ``(rows, m)`` over boxes ``mid ± rad``, in the arrays' type: stable
+    neurons pass a coefficient through or stop it (``active``), the unstable entries ``where`` take the upper
+    line where their coefficient is positive and the lower line of slope ``slopes`` (flat, per layer) where
+    it is negative. Returns the bound per row, the coefficients on each hidden layer's outputs, and the
+    linear map on ``x``."""
+    constant = top @ layers.biases[-1]
+    lam = top @ layers.weights[-1]
+    tape = [None] * len(slopes)
+    for k in range(len(slopes) - 1, -1, -1):
+        tape[k] = lam
+        row, col = where[k]
+        x = lam[row, col]
+        out = lam * active[k]
+        out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k])
+        lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], top.shape[0]).astype(top.dtype)
+        constant = constant + lifted + out @ layers.biases[k]
+        lam = out @ layers.weights[k]
+    return constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1), tape, lam
 
 
 def backward(
