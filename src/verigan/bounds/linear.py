@@ -114,11 +114,10 @@ class _Rows:
         """`backward` on these rows (``lower_slopes`` one ``(rows, n_k)`` array per layer)."""
         batch, q = self.top.shape[0] // self.q, self.q
         n = self.mid.shape[1]
-        slopes = [r.lower_slope for r in self.relaxations]
-        if lower_slopes is not None:
-            slopes = [
-                np.where(m, t.reshape(m.shape), a) for m, t, a in zip(self.unstable, lower_slopes, slopes, strict=True)
-            ]
+        if lower_slopes is None:
+            slopes = [r.lower_slope for r in self.relaxations]
+        else:  # only the unstable neurons' slopes are read
+            slopes = [t.reshape(m.shape) for t, m in zip(lower_slopes, self.unstable, strict=True)]
         bound, tape, lam = self.recursion(layers, slopes)
         bound, lam = bound.reshape(batch, q), lam.reshape(batch, q, n)
         if input_radius is None:

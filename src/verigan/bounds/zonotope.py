@@ -90,14 +90,18 @@ class _Errors:
         """Error rows per box ``(B,)``."""
         return sum((c for _, c in self.blocks), np.zeros(batch, dtype=np.int64))
 
+    def ranges(self):
+        """``(start, stop, counts)`` of each block's rows."""
+        starts = [start for start, _ in self.blocks] + [self.rows.shape[0]]
+        return [(starts[j], starts[j + 1], counts) for j, (_, counts) in enumerate(self.blocks)]
+
     def abs_sum_into(self, total: Array) -> None:
         """Add each box's sum of ``|rows|`` to ``total`` ``(B, n)`` (in the rows' type)."""
         magnitude = np.abs(self.rows)
-        for j, (start, counts) in enumerate(self.blocks):
+        for start, stop, counts in self.ranges():
             boxes = np.flatnonzero(counts)
             if boxes.size:
                 first = np.cumsum(counts)[boxes] - counts[boxes]  # within the block
-                stop = self.blocks[j + 1][0] if j + 1 < len(self.blocks) else self.rows.shape[0]
                 total[boxes] += np.add.reduceat(magnitude[start:stop], first, axis=0)
 
     def padded(self, n_in: int, inputs: Array) -> Array:
@@ -107,8 +111,7 @@ class _Errors:
         out = np.zeros((batch, n_in + int(counts.max(initial=0)), n), dtype=inputs.dtype)
         out[:, :n_in] = np.swapaxes(inputs, 0, 1)
         before = np.zeros(batch, dtype=np.int64)
-        for j, (start, block) in enumerate(self.blocks):
-            stop = self.blocks[j + 1][0] if j + 1 < len(self.blocks) else self.rows.shape[0]
+        for start, stop, block in self.ranges():
             owner = self.owner[start:stop]
             first = np.cumsum(block) - block  # each box's first row in the block
             slot = n_in + before[owner] + np.arange(stop - start) - first[owner]
@@ -159,15 +162,11 @@ def propagate_zonotope(
         w, b, w_abs = layers.weights[k], layers.biases[k], layers.abs_weights[k]
         m = w.shape[0]
         # the zonotope's centre and the interval pass's centre in one product, their radii in another
-        box = [(post_l + post_u) / 2] if interval else []
-        centres = np.concatenate([centre, *box]) @ w.T + b
-        box = [(post_u - post_l) / 2] if interval else []
-        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, *box]) @ w_abs.T
+        box_mid, box_rad = ([(post_l + post_u) / 2], [(post_u - post_l) / 2]) if interval else ([], [])
+        centres = np.concatenate([centre, *box_mid]) @ w.T + b
+        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, *box_rad]) @ w_abs.T
         centre, error = centres[:batch], radii[:batch]
-        if interval:
-            bounds = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:])
-        else:
-            bounds = (np.full_like(centre, -np.inf), np.full_like(centre, np.inf))
+        bounds = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:]) if interval else None
         inputs = (inputs.reshape(dims.size * batch, -1) @ cast.weights[k].T).reshape(dims.size, batch, m)
         errors.rows = errors.rows @ cast.weights[k].T
         if pending is not None:
@@ -180,8 +179,9 @@ def propagate_zonotope(
         total = np.abs(inputs).sum(axis=0)
         errors.abs_sum_into(total)
         radius = total.astype(np.float64) * (1 + 2 * _gamma(used, unit))[:, None]
-        l = np.maximum(centre - radius - error, bounds[0])
-        u = np.minimum(centre + radius + error, bounds[1])
+        l, u = centre - radius - error, centre + radius + error
+        if interval:
+            l, u = np.maximum(l, bounds[0]), np.minimum(u, bounds[1])
         preactivations.append((l, u))
         input_radius.append(np.abs(np.swapaxes(inputs, 0, 1), dtype=np.float64))
         centre, pending, error, radius = _relu(centre, inputs, errors, l, u, error, radius, unit)
@@ -192,7 +192,7 @@ def propagate_zonotope(
         for f, r in zip(full, input_radius, strict=True):
             f[:, dims] = r
     generators = errors.padded(dims.size, inputs)
-    return ZonotopePass(preactivations, centre, generators, bounds if interval else None, full, dims, error)
+    return ZonotopePass(preactivations, centre, generators, bounds, full, dims, error)
 
 
 def _gamma(n, unit: float):
