@@ -223,10 +223,10 @@ def test_inputs_of_zero_width_carry_no_generator_and_change_nothing(rng):
     np.testing.assert_allclose(fixed.upper, wide.upper, atol=1e-9)
 
 
-def _float32_pass(net, lo, hi):
+def _float32_pass(net, lo, hi, interval=True):
     from verigan.bounds.zonotope import propagate_zonotope
 
-    return propagate_zonotope(Layers.of(net), lo, hi, np.float32)
+    return propagate_zonotope(Layers.of(net), lo, hi, np.float32, interval=interval)
 
 
 @settings(max_examples=30, deadline=None)
@@ -257,10 +257,12 @@ def test_float32_zonotope_pass_is_sound_against_dense_sampling(seed, sizes, scal
         hidden = np.maximum(hidden, 0)
 
 
-def test_float32_rounding_radius_is_needed_and_small(rng):
+@pytest.mark.parametrize("interval", [True, False])
+def test_float32_rounding_radius_is_needed_and_small(rng, interval):
     """On a network that is affine on the boxes (every neuron active), the zonotope is exact, so float32
     generators without the rounding radius cut off the true maximum (the test above can fail); with it the
-    bound covers it, and rounding costs under 0.1 % of the output's width."""
+    bound covers it, and rounding costs under 0.1 % of the output's width. Without the interval pass the
+    rounding radius's own product runs in float32 too."""
     from verigan.bounds.base import widen
     from verigan.networks import Network
 
@@ -275,7 +277,7 @@ def test_float32_rounding_radius_is_needed_and_small(rng):
     corners = lo[:, None, :] + (hi - lo)[:, None, :] * np.array(np.meshgrid(*[[0, 1]] * 4)).reshape(4, -1).T
     values = net.evaluate(corners)
     top, bottom = values.max(axis=1), values.min(axis=1)
-    single = _float32_pass(net, lo, hi)
+    single = _float32_pass(net, lo, hi, interval)
     assert all(np.all(l > 0) for l, _ in single.preactivations)
     naive = single.centre + np.abs(single.generators).sum(axis=1, dtype=np.float64)
     assert np.any(widen(naive, naive)[1] < top)

@@ -110,8 +110,9 @@ class _Rows:
         flat = [x[w] for x, w in zip(slopes, where, strict=True)]
         return _recursion(layers, self.top, self.mid, self.rad, active, where, upper_slope, upper_offset, flat)
 
-    def backward(self, layers: Layers, input_radius=None, lower_slopes=None):
-        """`backward` on these rows (``lower_slopes`` one ``(rows, n_k)`` array per layer)."""
+    def backward(self, layers: Layers, shares=None, lower_slopes=None):
+        """`backward` on these rows (``lower_slopes`` one ``(rows, n_k)`` array per layer; ``shares(k, box,
+        neuron)`` each input's part of a neuron's radius, e.g. `ZonotopePass.input_shares`)."""
         batch, q = self.top.shape[0] // self.q, self.q
         n = self.mid.shape[1]
         if lower_slopes is None:
@@ -120,7 +121,7 @@ class _Rows:
             slopes = [t.reshape(m.shape) for t, m in zip(lower_slopes, self.unstable, strict=True)]
         bound, tape, lam = self.recursion(layers, slopes)
         bound, lam = bound.reshape(batch, q), lam.reshape(batch, q, n)
-        if input_radius is None:
+        if shares is None:
             return bound, lam
         _, where, _, upper_offset = self.sparse
         attribution = np.zeros((batch * q, n))
@@ -129,7 +130,7 @@ class _Rows:
             x, a, lo, hi = lam_k[row, col], slopes[k][row, col], l[row, col], u[row, col]
             # worst errors on [l, u]: the upper line's offset; the lower line a z misses relu by max((1-a) u, -a l)
             error = np.maximum(x, 0) * upper_offset[k] - np.minimum(x, 0) * np.maximum((1 - a) * hi, -a * lo)
-            part = input_radius[k][row // q, :, col]  # (entries, n): each input's share of the neuron's radius
+            part = shares(k, row // q, col)  # (entries, n): each input's share of the neuron's radius
             share = part / np.maximum(part.sum(axis=1, keepdims=True), 1e-300)
             for d in range(n):
                 attribution[:, d] += np.bincount(row, error * share[:, d], batch * q)
@@ -231,7 +232,8 @@ def backward(
         the bound, shared among the inputs in proportion to their generators' part of its radius (a
         branching score: bisecting an input shrinks its part).
     """
-    return _Rows.of(preactivations, lower, upper, c).backward(layers, input_radius, lower_slopes)
+    shares = None if input_radius is None else (lambda k, box, neuron: input_radius[k][box, :, neuron])
+    return _Rows.of(preactivations, lower, upper, c).backward(layers, shares, lower_slopes)
 
 
 ALPHA_STEPS = 4
@@ -271,13 +273,14 @@ def _zonotope_objective(zp: ZonotopePass, c: Array) -> Array:
 
 
 def gradient_bound(layers: Layers, preactivations, c: Array) -> Array:
-    """Upper bound of ``|d(c . f)/dx|`` over the box, per input, ``(B, n)`` (ReluVal's interval gradient).
+    """Upper bound of ``|d(c . f)/dx|`` over the box, per input, ``(B, n)`` (ReluVal's interval gradient), in
+    the type of ``layers`` (branch and bound passes `Layers.single`: the bound only scores inputs for branching).
 
     A ReLU's derivative lies in [0, 1] where the neuron may be active and is 0 where it is inactive.
     """
-    g = np.abs(c) @ layers.abs_weights[-1]
+    g = np.abs(c).astype(layers.abs_weights[-1].dtype) @ layers.abs_weights[-1]
     for k in range(len(layers.weights) - 2, -1, -1):
-        g = np.where(preactivations[k][1] > 0, g, 0.0) @ layers.abs_weights[k]
+        g = (g * (preactivations[k][1] > 0)) @ layers.abs_weights[k]
     return g
 
 
@@ -365,7 +368,7 @@ class Enclosure:
         if gradient:
             g = np.zeros_like(lam)
             g[kept] = gradient_bound(
-                self.layers, [(l[kept], u[kept]) for l, u in self.zonotope.preactivations], c[kept]
+                self.layers.single, [(l[kept], u[kept]) for l, u in self.zonotope.preactivations], c[kept]
             )
         return ObjectiveBound(bound, g, lam, attribution, slopes, offset)
 
@@ -385,9 +388,9 @@ class Enclosure:
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
         rows = _Rows.of(zp.preactivations, lower, upper, c)
-        radius = zp.input_radius if attribute else None
+        shares = zp.input_shares if attribute else None
         tune = bool(alpha_steps and rows.relaxations)
-        crown, lam, *first = rows.backward(layers, None if tune else radius)
+        crown, lam, *first = rows.backward(layers, None if tune else shares)
         slopes = None  # what branch and bound hands to sub-boxes; `objective_bound` needs only the bound
         attribution = None
         if attribute:
@@ -397,7 +400,7 @@ class Enclosure:
         if tune and todo.size:
             part = rows.boxes(todo)
             tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo])
-            tuned = part.backward(layers, None if radius is None else [r[todo] for r in radius], tuned_slopes)
+            tuned = part.backward(layers, _subset(shares, todo), tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
             crown[todo[better]], lam[todo[better]] = tuned[0][better], tuned[1][better]
             if attribute:
@@ -405,7 +408,7 @@ class Enclosure:
                 slopes[todo] = np.concatenate(tuned_slopes, axis=1)
             adaptive = todo[~better]  # their bound is CROWN's: so is their attribution
             if attribute and adaptive.size:
-                attribution[adaptive] = rows.boxes(adaptive).backward(layers, [r[adaptive] for r in radius])[2][:, 0]
+                attribution[adaptive] = rows.boxes(adaptive).backward(layers, _subset(shares, adaptive))[2][:, 0]
         bound = np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0])
         if zp.interval is not None:
             low, high = zp.interval
@@ -418,6 +421,11 @@ class Enclosure:
         bound = widen(bound, bound)[1]
         kept = np.arange(c.shape[0]) if above is None else np.flatnonzero(bound > above)
         return bound, lam, attribution, slopes, widen(offset, offset)[1], kept
+
+
+def _subset(shares, index: Array):
+    """``shares`` (see `_Rows.backward`) of the boxes ``index`` only."""
+    return None if shares is None else (lambda k, box, neuron: shares(k, index[box], neuron))
 
 
 @dataclass(frozen=True)

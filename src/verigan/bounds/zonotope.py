@@ -45,8 +45,9 @@ class ZonotopePass:
 
     Every pre-activation bound is intersected with interval arithmetic run alongside on the tightened
     bounds, so no bound here is looser than `Interval`'s (unless the pass skipped it: ``interval`` is then
-    None). ``input_radius[k]`` ``(B, n_in, n_k)`` is the part of
-    hidden layer ``k``'s radius owed to each input's own generator (what bisecting that input would halve).
+    None). ``input_generators[k]`` ``(len(input_dims), B, n_k)`` holds the inputs' own generators in hidden
+    layer ``k``'s pre-activations (signed, in the generators' type): the part of its radius owed to each input
+    (what bisecting that input would halve; `input_shares`, `input_radius`).
     The first ``len(input_dims)`` generators are those of the inputs ``input_dims`` (inputs of zero width in
     every box have none); the rest are error terms. The output lies in ``centre + generators^T e`` widened by
     ``error`` ``(B, m)``, the rounding radius (see the module docstring).
@@ -56,9 +57,27 @@ class ZonotopePass:
     centre: Array
     generators: Array
     interval: tuple[Array, Array] | None
-    input_radius: list[Array]
+    input_generators: list[Array]
     input_dims: Array
     error: Array
+    n_inputs: int
+
+    def input_shares(self, k: int, box: Array, neuron: Array) -> Array:
+        """``|input generators|`` of hidden layer ``k`` at the entries ``(box, neuron)``, ``(entries, n_in)``
+        (float64; zero for inputs without a generator)."""
+        out = np.zeros((box.size, self.n_inputs))
+        out[:, self.input_dims] = np.abs(self.input_generators[k][:, box, neuron].T)
+        return out
+
+    @property
+    def input_radius(self) -> list[Array]:
+        """Per hidden layer ``(B, n_in, n_k)``: every entry of `input_shares` (dense, float64)."""
+        dense = []
+        for g in self.input_generators:
+            full = np.zeros((g.shape[1], self.n_inputs, g.shape[2]))
+            full[:, self.input_dims] = np.abs(np.swapaxes(g, 0, 1))
+            dense.append(full)
+        return dense
 
     def output_bounds(self) -> tuple[Array, Array]:
         radius = np.abs(self.generators).sum(axis=1, dtype=np.float64) + self.error
@@ -156,7 +175,7 @@ def propagate_zonotope(
     centre, error, radius = (lower + upper) / 2, np.zeros_like(lower), half
     post_l, post_u = lower, upper
     pending = None
-    preactivations, input_radius = [], []
+    preactivations, input_generators = [], []
     last = len(layers.weights) - 1
     for k in range(last + 1):
         w, b, w_abs = layers.weights[k], layers.biases[k], layers.abs_weights[k]
@@ -183,16 +202,11 @@ def propagate_zonotope(
         if interval:
             l, u = np.maximum(l, bounds[0]), np.minimum(u, bounds[1])
         preactivations.append((l, u))
-        input_radius.append(np.abs(np.swapaxes(inputs, 0, 1), dtype=np.float64))
-        centre, pending, error, radius = _relu(centre, inputs, errors, l, u, error, radius, unit)
+        input_generators.append(inputs)
+        centre, inputs, pending, error, radius = _relu(centre, inputs, errors, l, u, error, radius, unit)
         post_l, post_u = np.maximum(l, 0), np.maximum(u, 0)
-    full = input_radius
-    if dims.size < n:  # zero-width inputs owe nothing
-        full = [np.zeros((batch, n, r.shape[2])) for r in input_radius]
-        for f, r in zip(full, input_radius, strict=True):
-            f[:, dims] = r
     generators = errors.padded(dims.size, inputs)
-    return ZonotopePass(preactivations, centre, generators, bounds, full, dims, error)
+    return ZonotopePass(preactivations, centre, generators, bounds, input_generators, dims, error, n)
 
 
 def _gamma(n, unit: float):
@@ -202,9 +216,9 @@ def _gamma(n, unit: float):
 
 
 def _relu(centre: Array, inputs: Array, errors: _Errors, l: Array, u: Array, error: Array, radius: Array, unit: float):
-    """Apply DeepZ's ReLU in place on the generators; return the new centre, the new error terms (value,
-    neuron, box, count per box) or None, the rounding radius ``ε`` and the generators' radius ``ρ`` (see the
-    module docstring)."""
+    """Apply DeepZ's ReLU to the generators (the error rows in place); return the new centre, the new input
+    generators, the new error terms (value, neuron, box, count per box) or None, the rounding radius ``ε`` and
+    the generators' radius ``ρ`` (see the module docstring)."""
     unstable = (l < 0) & (u > 0)
     mask = unstable.astype(np.float64)
     lam = (u * mask) / ((u - l) * mask + (1 - mask)) + (l >= 0)  # arithmetic masks: faster than np.where
@@ -212,15 +226,16 @@ def _relu(centre: Array, inputs: Array, errors: _Errors, l: Array, u: Array, err
     lam = lam_g.astype(np.float64)
     mu = np.maximum(-lam * l, (1 - lam) * u) / 2 * mask  # the offset that makes the rounded slope sound
     centre = lam * centre + mu
-    inputs *= lam_g[None, :, :]
+    inputs = inputs * lam_g[None, :, :]
     errors.rows *= lam_g[errors.owner]
     radius = lam * radius + mu
     error = lam * error + 2 * unit * radius
     radius = radius * (1 + 2 * unit)
     box, neuron = np.nonzero(unstable)
     if not box.size:
-        return centre, None, error, radius
-    return centre, (mu[box, neuron].astype(inputs.dtype), neuron, box, unstable.sum(axis=1)), error, radius
+        return centre, inputs, None, error, radius
+    new = (mu[box, neuron].astype(inputs.dtype), neuron, box, unstable.sum(axis=1))
+    return centre, inputs, new, error, radius
 
 
 class Zonotope(Domain):

@@ -53,6 +53,24 @@ def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array
     return attribution
 
 
+def _forward(layers: Layers, x: Array) -> Array:
+    """The network on inputs ``x`` (inside its domain), in the type of ``layers``."""
+    h = x.astype(layers.weights[0].dtype)
+    for k in range(len(layers.weights)):
+        h = h @ layers.transposed[k] + layers.biases[k]
+        if k < len(layers.weights) - 1:
+            h = np.maximum(h, 0, out=h)
+    return h
+
+
+def _best_per_owner(owner: IntArray, values: Array) -> IntArray:
+    """The index of each owner's highest value."""
+    order = np.lexsort((-values, owner))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = owner[order][1:] != owner[order][:-1]
+    return order[first]
+
+
 @dataclass(frozen=True)
 class OptimizeResult:
     """Certified maxima of ``c . f`` for problems ``index``.
@@ -238,20 +256,14 @@ def maximize(
         corner = np.where(direction >= 0, hi, lo)
         points = np.concatenate([mid, corner])
         both = np.concatenate([owner, owner])
-        values = (fused.evaluate(points) * c[both]).sum(axis=1)
-        _raise_best(both, values, points)
+        # screened in float32, each problem's best point re-evaluated in float64: the value is attained
+        top = _best_per_owner(both, (_forward(layers.single, points) * c[both]).sum(axis=1))
+        who, points = both[top], points[top]
+        values = (fused.evaluate(points) * c[who]).sum(axis=1)
+        better = values > best[who]
+        best[who[better]] = values[better]
+        best_x[who[better]] = points[better]
         return ub, score, found, np.concatenate([direction, offset[:, None]], axis=1)
-
-    def _raise_best(owner, values, points):
-        order = np.lexsort((-values, owner))
-        owner_s = owner[order]
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = owner_s[1:] != owner_s[:-1]
-        top = order[first]
-        who = owner[top]
-        better = values[top] > best[who]
-        best[who[better]] = values[top][better]
-        best_x[who[better]] = points[top][better]
 
     results = []
     while True:
