@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from verigan._typing import Array
 from verigan.bounds.base import Bounds, Domain, Layers
@@ -116,12 +117,16 @@ class _Errors:
 
     def abs_sum_into(self, total: Array) -> None:
         """Add each box's sum of ``|rows|`` to ``total`` ``(B, n)`` (in the rows' type)."""
-        magnitude = np.abs(self.rows)
-        for start, stop, counts in self.ranges():
-            boxes = np.flatnonzero(counts)
-            if boxes.size:
-                first = np.cumsum(counts)[boxes] - counts[boxes]  # within the block
-                total[boxes] += np.add.reduceat(magnitude[start:stop], first, axis=0)
+        rows = self.rows.shape[0]
+        if not rows:
+            return
+        # a 0/1 matrix in CSR form, one row per box, sums each box's rows: several times faster than
+        # np.add.reduceat per block (and any summation order is covered by the rounding radius)
+        indptr = np.zeros(total.shape[0] + 1, dtype=np.int32)
+        np.cumsum(np.bincount(self.owner, minlength=total.shape[0]), out=indptr[1:])
+        order = np.argsort(self.owner, kind="stable").astype(np.int32)
+        gather = sp.csr_matrix((np.ones(rows, self.rows.dtype), order, indptr), (total.shape[0], rows), copy=False)
+        total += gather @ np.abs(self.rows)
 
     def padded(self, n_in: int, inputs: Array) -> Array:
         """All generators as a dense ``(B, n_in + max rows, n)`` array, the input generators first."""
