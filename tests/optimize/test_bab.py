@@ -64,6 +64,23 @@ def test_affine_network_converges_without_splitting(rng):
     assert np.all(r.bound - r.value <= 1e-6)
 
 
+def test_gradient_ascent_raises_the_value_of_problems_stopping_short(rng, monkeypatch):
+    """Problems out of budget climb from their best point: the value rises, stays attained at the point, and
+    never passes the exact maximum; without the ascent it is lower on some problem (the test can fail)."""
+    import verigan.optimize.bab as bab
+
+    net = random_network(rng, [2, 24, 24, 1])
+    lo, hi = rng.uniform(-2, 0, (8, 2)), rng.uniform(0.5, 2, (8, 2))
+    climbed = maximize(net, lo, hi, np.ones(1), tol=1e-9, max_splits=2)
+    monkeypatch.setattr(bab, "ASCENT_STEPS", 0)
+    plain = maximize(net, lo, hi, np.ones(1), tol=1e-9, max_splits=2)
+    assert np.all(climbed.value >= plain.value) and np.any(climbed.value > plain.value + 1e-6)
+    np.testing.assert_allclose(net.evaluate(climbed.point)[:, 0], climbed.value, rtol=0, atol=1e-12)
+    assert np.all((lo <= climbed.point) & (climbed.point <= hi))
+    for i in range(8):
+        assert climbed.value[i] <= milp_maximum(net, lo[i], hi[i], np.ones(1)) + 1e-9 <= climbed.bound[i] + 2e-9
+
+
 def test_more_splits_never_loosen_the_bound(rng):
     net = random_network(rng, [2, 24, 24, 1])
     lo, hi = -np.ones((5, 2)), np.ones((5, 2))

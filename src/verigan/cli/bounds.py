@@ -15,7 +15,7 @@ from verigan.bounds.linear import ALPHA_STEPS
 from verigan.cli._options import load_network, network_conventions, progress_bar
 from verigan.optimize.bab import BRANCHING
 
-BOUNDS_VERSION = 4
+BOUNDS_VERSION = 5
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:

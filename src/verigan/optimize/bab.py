@@ -63,6 +63,23 @@ def _forward(layers: Layers, x: Array) -> Array:
     return h
 
 
+ASCENT_STEPS = 40
+"""Steps of `maximize`'s projected gradient ascent for problems that stop short of tol."""
+
+
+def _gradient(layers: Layers, x: Array, c: Array) -> Array:
+    """``d(c . f)/dx`` at points ``x`` ``(P, n)`` (one objective ``c`` ``(P, m)`` each), in float64."""
+    masks, h = [], x
+    for k in range(len(layers.weights) - 1):
+        h = h @ layers.transposed[k] + layers.biases[k]
+        masks.append(h > 0)
+        h = np.maximum(h, 0)
+    g = c @ layers.weights[-1]
+    for k in range(len(masks) - 1, -1, -1):
+        g = (g * masks[k]) @ layers.weights[k]
+    return g
+
+
 def _best_per_owner(owner: IntArray, values: Array) -> IntArray:
     """The index of each owner's highest value."""
     order = np.lexsort((-values, owner))
@@ -265,6 +282,21 @@ def maximize(
         best_x[who[better]] = points[better]
         return ub, score, found, np.concatenate([direction, offset[:, None]], axis=1)
 
+    def ascend(problems):
+        """Projected sign-gradient ascent from the best points of ``problems`` (those stopping short of tol),
+        steps shrinking from a tenth of the box to 1e-5 of it: raises the attained value, so the gap reported
+        is nearer the bound's true distance to the maximum."""
+        if not problems.size:
+            return
+        lo, hi, cp = lower[problems], upper[problems], c[problems]
+        x, value = best_x[problems], best[problems]
+        for step in np.geomspace(0.1, 1e-5, ASCENT_STEPS):
+            trial = np.clip(x + step * (hi - lo) * np.sign(_gradient(layers, x, cp)), lo, hi)
+            trial_value = (fused.evaluate(trial) * cp).sum(axis=1)
+            better = trial_value > value
+            x, value = np.where(better[:, None], trial, x), np.where(better, trial_value, value)
+        best[problems], best_x[problems] = value, x
+
     results = []
     while True:
         # admit new problems into the active window
@@ -293,6 +325,7 @@ def maximize(
         stop = (bound[active] - best[active] <= tol) | (splits[active] >= max_splits) | (count[active] == 0)
         if stop.any():
             finished = active[stop]
+            ascend(finished[bound[finished] - best[finished] > tol])
             done[finished] = True
             result = OptimizeResult(
                 finished,
