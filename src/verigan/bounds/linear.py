@@ -398,7 +398,7 @@ class Enclosure:
             attribution = np.zeros(lower.shape) if tune else first[0][:, 0]
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
         if tune and todo.size:
-            part = rows.boxes(todo)
+            part = rows if todo.size == c.shape[0] else rows.boxes(todo)
             tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo])
             tuned = part.backward(layers, _subset(shares, todo), tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
