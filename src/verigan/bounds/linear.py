@@ -295,8 +295,9 @@ class ObjectiveBound:
     ``slopes`` ``(B, sum n_k)`` the best lower slopes the search found, per hidden neuron (CROWN's adaptive
     ones where it did not run): a warm start for sub-boxes (``start`` of `objective_upper`). ``direction . x +
     offset`` bounds ``c . f(x)`` on the whole box (CROWN's linear bound, margin included), so it bounds every
-    sub-box too. ``gradient`` and ``attribution`` are zero for boxes whose bound is at most ``above`` (see
-    `objective_upper`): branch and bound prunes them and never reads their scores.
+    sub-box too. ``gradient`` is zero for boxes whose bound is at most ``above``, and ``attribution`` for boxes
+    whose CROWN bound (before the slope search) is (see `objective_upper`): branch and bound prunes those boxes
+    and never reads their scores.
     """
 
     bound: Array
@@ -382,8 +383,8 @@ class Enclosure:
         ``above``) for objectives ``c``; the last four only with ``attribute`` (None otherwise).
 
         Slopes are optimised only for boxes whose CROWN bound exceeds ``above`` ``(B,)`` (all when None),
-        starting from ``start`` when given; attribution is computed only for boxes whose bound exceeds it
-        (zero elsewhere: branch and bound prunes those boxes, their scores are never read).
+        starting from ``start`` when given; attribution is computed only for those boxes too (zero elsewhere:
+        branch and bound prunes them, their scores are never read).
         """
         layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
         c = c[:, None, :]
