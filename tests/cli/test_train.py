@@ -79,3 +79,22 @@ def test_distill_needs_a_trained_gan(tmp_path, data_file, capsys):
     ]
     assert _train(*args) == 2
     assert "no trained GAN" in capsys.readouterr().err
+
+
+def test_help_and_profiles_do_not_load_torch():
+    """`verigan train --help` and the profiles are torch-free (torch takes seconds to import); the training
+    names still resolve on use. A fresh interpreter, since this one has torch loaded already."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from verigan.cli.main import main\n"
+        "from verigan.learning import PROFILES\n"
+        "assert main(['train', '--help']) == 0 and main(['train', 'gan', '--help']) == 0\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+        "from verigan.learning import distill, train_gan\n"
+        "assert callable(distill) and callable(train_gan) and 'torch' in sys.modules\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr

@@ -5,7 +5,7 @@ import torch
 from tests.learning._data import synthetic
 from verigan._errors import InputError
 from verigan.learning import RunDirectory, distill, train_gan
-from verigan.learning.distill import mlp_inputs, teacher_cache
+from verigan.learning.distillation import mlp_inputs, teacher_cache
 from verigan.learning.profiles import STATE_STD, DistillConfig, GanConfig
 from verigan.networks import PUBLISHED_INPUT_SCALE, load_nnet, save_nnet
 

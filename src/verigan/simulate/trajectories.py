@@ -123,13 +123,14 @@ def simulate(
 
 def rendered_observer(seed: int) -> Observe:
     """Observations from the runway renderer, with nuisance variation from ``np.random.default_rng(seed)``."""
-    from verigan.observations.render import render
+    from verigan.observations.render import prepare, render
 
     rng = np.random.default_rng(seed)
+    scene = prepare()  # once, not per step: the scene's precomputation costs more than a step's render
 
     def observe(states: Array, step: int) -> np.ndarray:
         del step
-        return render(states, seed=rng)
+        return render(states, seed=rng, params=scene)
 
     return observe
 
