@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Iterator, Sequence
 
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -21,7 +22,29 @@ def in_processes(fn: Callable, jobs: Sequence, workers: int) -> Iterator[tuple[i
 
     for var in BLAS_THREADS:
         os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
-    with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    context = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(workers, mp_context=context, initializer=_exit_with_parent) as pool:
         futures = {pool.submit(fn, job): k for k, job in enumerate(jobs)}
         for fut in cf.as_completed(futures):
             yield futures[fut], fut.result()
+
+
+def _exit_with_parent() -> None:
+    """In a worker: end this process as soon as its parent dies.
+
+    A parent killed with SIGKILL never tells its pool to stop, and a worker would wait on the job queue
+    forever (the queue's pipe stays open in the workers themselves). The parent's sentinel is a pipe only
+    the parent holds open: it becomes readable when the parent is gone.
+    """
+    import multiprocessing
+    import multiprocessing.connection
+
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+
+    def watch():
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="verigan-parent-watch", daemon=True).start()
