@@ -10,9 +10,18 @@ from scipy.sparse import lil_matrix
 from verigan.bounds import Layers
 from verigan.bounds.interval import interval_preactivations
 
+SOLVER_TOL = 1e-6
+"""How far the true maximum may lie above `milp_maximum` (HiGHS's tolerances; measured below 1e-7)."""
+
 
 def milp_maximum(network, lower, upper, c) -> float:
-    """Exact ``max c . f(x)`` over ``[lower, upper]`` with big-M constraints from interval bounds."""
+    """Exact ``max c . f(x)`` over ``[lower, upper]`` with big-M constraints from interval bounds.
+
+    Returns the network's value at the MILP's optimal point (clipped into the box), not the solver's
+    objective: HiGHS meets the constraints only to its tolerance (~1e-7), which can lift its objective above
+    every value the network attains (seen: 7e-8). The point's value is attained, so a sound upper bound is
+    never below it, and the maximum is at most `SOLVER_TOL` above it.
+    """
     layers = Layers.of(network)
     lower, upper = network.restrict_box(np.asarray(lower, float), np.asarray(upper, float))
     pre = interval_preactivations(layers, lower[None], upper[None])
@@ -79,4 +88,5 @@ def milp_maximum(network, lower, upper, c) -> float:
         options={"mip_rel_gap": 1e-12, "presolve": True},
     )
     assert res.success, res.message
-    return -res.fun
+    x = np.clip(res.x[:n0], lower, upper)
+    return float(network.evaluate(x) @ np.asarray(c, float))

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests._milp import milp_maximum
+from tests._milp import SOLVER_TOL, milp_maximum
 from tests._nets import random_network
 from verigan import InputError
 from verigan.networks import Network
@@ -28,9 +28,9 @@ def test_interval_contains_milp_optimum_and_is_within_tol(seed, branching, alpha
     r = maximize(net, lo, hi, c, tol=1e-4, max_splits=3000, branching=branching, alpha_steps=alpha_steps)
     for i in range(3):
         exact = milp_maximum(net, lo[i], hi[i], c[i])
-        assert r.value[i] <= exact + 1e-9 <= r.bound[i] + 2e-9
+        assert r.value[i] <= exact + SOLVER_TOL and exact <= r.bound[i] + 1e-9
         if r.converged[i]:
-            assert r.bound[i] - exact <= 1e-4 + 1e-9
+            assert r.bound[i] - exact <= 1e-4 + SOLVER_TOL
         # the reported point attains the reported value
         x = r.point[i]
         assert np.all(lo[i] <= x) and np.all(x <= hi[i])
@@ -78,7 +78,8 @@ def test_gradient_ascent_raises_the_value_of_problems_stopping_short(rng, monkey
     np.testing.assert_allclose(net.evaluate(climbed.point)[:, 0], climbed.value, rtol=0, atol=1e-12)
     assert np.all((lo <= climbed.point) & (climbed.point <= hi))
     for i in range(8):
-        assert climbed.value[i] <= milp_maximum(net, lo[i], hi[i], np.ones(1)) + 1e-9 <= climbed.bound[i] + 2e-9
+        exact = milp_maximum(net, lo[i], hi[i], np.ones(1))
+        assert climbed.value[i] <= exact + SOLVER_TOL and exact <= climbed.bound[i] + 1e-9
 
 
 def test_more_splits_never_loosen_the_bound(rng):
