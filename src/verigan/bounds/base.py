@@ -85,6 +85,15 @@ class Domain(ABC):
         """Sound output bounds ``(B, m)`` over the boxes ``lower, upper`` ``(B, n)``; no margin applied."""
 
 
+def triangle_slope(l: Array, u: Array) -> tuple[Array, Array]:
+    """The slope of a ReLU's triangle upper line on pre-activation bounds ``[l, u]``: ``u / (u - l)`` where
+    the neuron is unstable (``l < 0 < u``), 1 where it is active, 0 where inactive; and the unstable mask
+    (0/1, in the bounds' type). DeepZ's ReLU slope ``λ`` is the same number."""
+    unstable = ((l < 0) & (u > 0)).astype(l.dtype)
+    # arithmetic on 0/1 masks, not np.where: several times faster on these arrays, and exactly the same values
+    return (u * unstable) / ((u - l) * unstable + (1 - unstable)) + (l >= 0), unstable
+
+
 def widen(lower: Array, upper: Array) -> tuple[Array, Array]:
     """Apply the outward rounding margin to computed bounds."""
     return (

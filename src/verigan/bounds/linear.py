@@ -20,7 +20,7 @@ from functools import cached_property
 import numpy as np
 
 from verigan._typing import Array
-from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, widen
+from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, triangle_slope, widen
 from verigan.bounds.zonotope import ZonotopePass, input_half_widths, propagate_zonotope
 from verigan.networks.network import Network
 
@@ -36,12 +36,9 @@ class Relaxation:
 
 def relaxation(l: Array, u: Array) -> Relaxation:
     """The triangle upper line and the adaptive lower line for pre-activation bounds ``[l, u]``."""
-    active = (l >= 0).astype(l.dtype)
-    unstable = ((l < 0) & (u > 0)).astype(l.dtype)
-    # arithmetic on 0/1 masks, not np.where: several times faster on these arrays, and exactly the same values
-    s = (u * unstable) / ((u - l) * unstable + (1 - unstable)) + active
+    s, unstable = triangle_slope(l, u)
     t = -s * l * unstable
-    a = (u >= -l) * unstable + active
+    a = (u >= -l) * unstable + (l >= 0)
     return Relaxation(s, t, a)
 
 

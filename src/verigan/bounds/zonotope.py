@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from verigan._typing import Array
-from verigan.bounds.base import Bounds, Domain, Layers
+from verigan.bounds.base import Bounds, Domain, Layers, triangle_slope
 
 
 @dataclass(frozen=True)
@@ -224,9 +224,8 @@ def _relu(centre: Array, inputs: Array, errors: _Errors, l: Array, u: Array, err
     """Apply DeepZ's ReLU to the generators (the error rows in place); return the new centre, the new input
     generators, the new error terms (value, neuron, box, count per box) or None, the rounding radius ``ε`` and
     the generators' radius ``ρ`` (see the module docstring)."""
-    unstable = (l < 0) & (u > 0)
-    mask = unstable.astype(np.float64)
-    lam = (u * mask) / ((u - l) * mask + (1 - mask)) + (l >= 0)  # arithmetic masks: faster than np.where
+    lam, mask = triangle_slope(l, u)
+    unstable = mask > 0
     lam_g = lam.astype(inputs.dtype)
     lam = lam_g.astype(np.float64)
     mu = np.maximum(-lam * l, (1 - lam) * u) / 2 * mask  # the offset that makes the rounded slope sound
