@@ -8,6 +8,7 @@ falls as the split budget grows.
     python bench/bounds.py                      # 1,024-cell random subset (long), baseline on 16 of them
     python bench/bounds.py --cells 64 --baseline-cells 4 --budgets 1000 10000
     python bench/bounds.py --full               # the whole 128 x 128 table (hours on 2 cores)
+    python bench/bounds.py --hardest 60 --table bounds.npz   # the paper's rules on a table's worst bounds
 """
 
 from __future__ import annotations
@@ -68,6 +69,28 @@ def paper_serial(network, lower, upper, *, sense, tol=1e-4, max_splits=1000):
     return sign * best, sign * best, splits
 
 
+def hardest(network, table: Path, k: int, max_splits: int) -> None:
+    """The paper's rules on the ``k`` largest ``gap_min`` and ``k`` largest ``gap_max`` of a bounds table: where
+    the table is loosest, is the paper's bound ever tighter?"""
+    from verigan.reach.cells import load_bounds
+
+    t = load_bounds(table)
+    cells, latent = t.table.partition, float(t.settings.get("latent_bound", 0.8))
+    looser = []
+    start = time.perf_counter()
+    for sense, gap, ours in (("min", t.table.gap_min, t.table.phi_min), ("max", t.table.gap_max, t.table.phi_max)):
+        for c in np.argsort(np.nan_to_num(gap, nan=-1.0))[::-1][:k]:
+            lo, hi = cell_boxes(cells.lower[c : c + 1], cells.upper[c : c + 1], latent)
+            _, bound, _ = paper_serial(network, lo[0], hi[0], sense=sense, max_splits=max_splits)
+            looser.append(bound - ours[c] if sense == "min" else ours[c] - bound)
+    looser = np.array(looser)
+    print(f"paper's rules on the {k} largest gaps of each sense in {table} ({time.perf_counter() - start:.0f} s):")
+    print(
+        f"  verigan looser by more than 1e-4 on {np.sum(looser > 1e-4)} of {looser.size} bounds; tighter by a "
+        f"median {np.median(-looser):.3f} deg (least {np.min(-looser):.3g}, most {np.max(-looser):.3g})"
+    )
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--network", type=Path, default=NETWORK)
@@ -82,12 +105,18 @@ def main():
     ap.add_argument("--workers", type=int, default=2, help="processes for verigan's run (one BLAS thread each)")
     ap.add_argument("--compare", action="store_true", help="also run CROWN slopes + smear branching on the cells")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hardest", type=int, default=0, help="only: the paper's rules on --table's K largest gaps")
+    ap.add_argument("--table", type=Path, help="a `verigan bounds` file of this network (for --hardest)")
     args = ap.parse_args()
     if not args.network.exists():
         raise SystemExit(f"skip: {args.network} not found (needs ../shared/models/published)")
 
     net = load_nnet(args.network, normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE)
     net = net.then_affine([[-0.74, -0.44]])
+    if args.hardest:
+        if args.table is None:
+            raise SystemExit("--hardest needs --table")
+        return hardest(net, args.table, args.hardest, args.max_splits)
     p_edges, t_edges = np.linspace(-11, 11, 129), np.linspace(-30, 30, 129)
     rng = np.random.default_rng(args.seed)
     all_cells = np.array([(i, j) for i in range(128) for j in range(128)])
