@@ -51,3 +51,17 @@ def test_render_bad_csv(tmp_path, capsys):
     assert "s.csv: missing column(s) theta, downtrack" in err
     assert main(["render", "--states", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o.npy")]) == 2
     assert "none.csv: no such file" in capsys.readouterr().err
+
+
+def test_render_and_dataset_refuse_negative_seeds_and_unwritable_out(tmp_path, capsys):
+    (tmp_path / "s.csv").write_text("p,theta,downtrack\n0,0,400\n")
+    base = ["render", "--states", str(tmp_path / "s.csv")]
+    assert main([*base, "--out", str(tmp_path / "o.npy"), "--seed", "-1"]) == 2
+    assert "Invalid value for '--seed'" in capsys.readouterr().err
+    assert main(["dataset", "--n", "2", "--seed", "-1", "--out", str(tmp_path / "d.h5")]) == 2
+    assert "Invalid value for '--seed'" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "absent" / "o.npy")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("verigan: error: --out ") and "o.npy: cannot write" in err and len(err.splitlines()) == 1
+    assert main([*base, "--out", str(tmp_path / "o.images")]) == 0  # exactly that name, no .npy added
+    assert np.load(tmp_path / "o.images").shape == (1, 8, 16)

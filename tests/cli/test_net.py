@@ -241,3 +241,26 @@ def test_compose_notes_the_flux_convention_with_its_own_option_names(tmp_path, c
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "--generator-normalization ignore --generator-input-scale 1 1 6.366468343804353" in err
+
+
+def test_eval_refuses_npz_and_complex_inputs_and_unwritable_out(rng, tmp_path, capsys):
+    save_nnet(random_network(rng, [3, 2]), tmp_path / "n.nnet")
+    base = ["net", "eval", str(tmp_path / "n.nnet"), "--out", str(tmp_path / "y.npy"), "--inputs"]
+    np.savez(tmp_path / "x.npz", a=np.zeros((4, 3)))
+    (tmp_path / "x.npz").rename(tmp_path / "archive.npy")
+    _check_error(capsys, [*base, str(tmp_path / "archive.npy")], "archive.npy: an .npz archive")
+    np.save(tmp_path / "c.npy", np.ones((4, 3), dtype=complex))
+    _check_error(capsys, [*base, str(tmp_path / "c.npy")], "c.npy: dtype complex128 is not a real number type")
+    np.save(tmp_path / "x.npy", np.zeros((4, 3)))
+    good = ["net", "eval", str(tmp_path / "n.nnet"), "--inputs", str(tmp_path / "x.npy"), "--out"]
+    _check_error(capsys, [*good, str(tmp_path / "absent" / "y.npy")], "y.npy: cannot write")
+    assert main([*good, str(tmp_path / "y.out")]) == 0  # written under exactly that name
+    assert np.load(tmp_path / "y.out").shape == (4, 2)
+
+
+def test_binary_or_garbage_network_files_are_one_line_errors(tmp_path, capsys):
+    png = b"\x89PNG\r\n\x1a\n" + bytes(range(256))
+    (tmp_path / "image.nnet").write_bytes(png)
+    _check_error(capsys, ["net", "info", str(tmp_path / "image.nnet")], "image.nnet: cannot read as NNet text")
+    (tmp_path / "text.pt").write_text("hello world\nthis is junk\n")
+    _check_error(capsys, ["net", "info", str(tmp_path / "text.pt")], "text.pt: not a readable torch file")

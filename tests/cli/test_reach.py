@@ -204,3 +204,42 @@ def test_reach_refine_with_a_stand_in_verifier(tmp_path, monkeypatch, capsys):
     args[args.index(str(tmp_path / "full.nnet"))] = str(tmp_path / "three.nnet")
     assert main(args) == 2
     assert "has 3 outputs, expected 2" in capsys.readouterr().err
+
+
+def _one_line_error(capsys, args, *fragments):
+    assert main(["reach", *args]) == 2, args
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("verigan: error: "), err
+    assert len(err.strip().splitlines()) == 1, err
+    for fragment in fragments:
+        assert fragment in err, err
+
+
+def test_reach_refuses_non_finite_options_and_a_region_off_the_grid(tmp_path, bounds, capsys):
+    path, _ = bounds
+    base = ["--bounds", str(path), "--out", str(tmp_path / "r.npz"), "--no-figures"]
+    _one_line_error(capsys, [*base, "--margin", "nan"], "--margin nan: must be finite")
+    _one_line_error(capsys, [*base, "--margin", "inf"], "--margin inf: must be finite")
+    _one_line_error(capsys, [*base, "--coeffs", "nan", "1"], "--coeffs nan 1: must be finite")
+    _one_line_error(capsys, [*base, "--latent-bound", "inf"], "--latent-bound inf: must be finite")
+    _one_line_error(capsys, [*base, "--init-p", "nan", "1"], "--init-p and --init-theta must be numbers")
+    _one_line_error(
+        capsys, [*base, "--init-p", "100", "200"], "--init-p 100 200", "the initial region lies outside the grid"
+    )
+    assert not (tmp_path / "r.npz").exists()
+
+
+def test_reach_names_the_bounds_file_when_its_bounds_cannot_drive_the_dynamics(tmp_path, capsys):
+    g = grid(p=(-11, 11, 4), theta=(-30, 30, 4))
+    path = write_bounds(tmp_path / "huge.npz", g, -1e308, 1e308)
+    _one_line_error(
+        capsys, ["--bounds", str(path), "--out", str(tmp_path / "r.npz")], f"{path}: ", "outside (-90°, 90°)"
+    )
+
+
+def test_reach_unwritable_out_is_one_line(tmp_path, bounds, capsys):
+    path, _ = bounds
+    (tmp_path / "taken.npz").mkdir()
+    _one_line_error(
+        capsys, ["--bounds", str(path), "--out", str(tmp_path / "taken.npz"), "--no-figures"], "cannot write"
+    )

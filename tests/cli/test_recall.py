@@ -161,3 +161,41 @@ def test_recall_errors(tmp_path, rng, capsys):
     assert "none.h5" in capsys.readouterr().err
     assert main(["recall", "--generator", str(g), "--data", str(data), "--out", str(tmp_path / "o.txt")]) == 2
     assert "npz" in capsys.readouterr().err
+
+
+def _one_line_error(capsys, args, *fragments):
+    assert main(["recall", *args]) == 2, args
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("verigan: error: "), err
+    assert len(err.strip().splitlines()) == 1, err
+    for fragment in fragments:
+        assert fragment in err, err
+
+
+def test_recall_refuses_empty_or_out_of_range_data_and_bad_options(tmp_path, rng, capsys):
+    g, _ = _generator(tmp_path, rng)
+    base = ["--generator", str(g), "--out", str(tmp_path / "o.npz"), "--no-figures", "--samples", "16"]
+    write_h5(tmp_path / "empty.h5", np.zeros((0, 3)), np.zeros((0, 8, 16)))
+    _one_line_error(capsys, [*base, "--data", str(tmp_path / "empty.h5")], "empty.h5: no images")
+    write_h5(tmp_path / "bytes.h5", np.zeros((2, 3)), np.full((2, 8, 16), 200.0))
+    _one_line_error(capsys, [*base, "--data", str(tmp_path / "bytes.h5")], "bytes.h5: image values span")
+    data, _, _ = _data(tmp_path, rng, n=2)
+    _one_line_error(capsys, [*base, "--data", str(data), "--image-scale", "nan"], "--image-scale nan")
+    _one_line_error(
+        capsys, [*base, "--data", str(data), "--compare", "embedded:nope"], "--compare embedded:nope: no such"
+    )
+    (tmp_path / "taken.npz").mkdir()
+    args = [*base, "--data", str(data), "--max-splits", "2", "--out", str(tmp_path / "taken.npz")]
+    _one_line_error(capsys, args, "taken.npz: cannot write")
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_recall_refuses_states_outside_the_generator_domain(tmp_path, rng, capsys):
+    net = random_network(rng, (4, 10, 128), scale=0.3).with_domain([-1, -1, -11, -30], [1, 1, 11, 30])
+    save_nnet(net, tmp_path / "g.nnet")
+    states = np.array([[0.0, 0.0, 0.0], [500.0, 0.0, 0.0]])
+    write_h5(tmp_path / "far.h5", states, rng.uniform(0, 1, (2, 8, 16)))
+    args = ["--generator", str(tmp_path / "g.nnet"), "--data", str(tmp_path / "far.h5")]
+    _one_line_error(
+        capsys, [*args, "--out", str(tmp_path / "o.npz")], "far.h5: image 1 has p = 500, outside the domain [-11, 11]"
+    )

@@ -80,6 +80,10 @@ def test_run_errors_are_one_line(tmp_path, capsys):
         (["--grid", "0", "2"], "--grid 0 2: must be positive"),
         (["--tol", "-1"], "settings.tol = -1.0 is out of range"),
         (["--latent-bound", "0"], "--latent-bound 0.0: must be positive"),
+        (["--latent-bound", "inf"], "--latent-bound inf: must be positive and finite"),
+        (["--tol", "inf"], "settings.tol = inf is out of range"),
+        (["--seed", "-1"], "settings.seed = -1 is out of range"),
+        (["--out", str(good)], "is a file; the output is a folder"),
     ):
         assert main(["run", str(good), "--out", str(tmp_path / "o"), *flags]) == 2
         assert message in capsys.readouterr().err

@@ -38,6 +38,7 @@ def test_read_training_data_accepts_julia_orientation(tmp_path):
             r"expected images in \[0, 1\]",
         ),
         ({"X_train": np.full((4, 3), np.nan), "y_train": np.zeros((4, 8, 16))}, "NaN"),
+        ({"X_train": np.zeros((0, 3)), "y_train": np.zeros((0, 8, 16))}, "no images to train on"),
     ],
 )
 def test_read_training_data_errors_name_the_file(tmp_path, content, message):

@@ -73,3 +73,12 @@ def test_then_affine_folds_a_linear_law(rng):
     law = net.then_affine([[-0.74, -0.44]])
     x = rng.normal(size=(20, 3))
     np.testing.assert_allclose(law.evaluate(x)[:, 0], net.evaluate(x) @ np.array([-0.74, -0.44]), atol=1e-12)
+
+
+def test_then_affine_refuses_non_finite_or_overflowing_maps(rng):
+    net = random_network(rng, [3, 6, 2])
+    for matrix, offset in (([[np.nan, 1.0]], None), ([[1.0, 1.0]], [np.inf])):
+        with pytest.raises(InputError, match="affine map after the network .* NaN or infinite"):
+            net.then_affine(matrix, offset)
+    with pytest.raises(InputError, match="overflows float64"):
+        Network((np.full((2, 3), 2.0),), (np.zeros(2),)).then_affine([[1e308, 1e308]])

@@ -92,3 +92,26 @@ def test_unbounded_and_huge_domains_round_trip_and_evaluate_in_float32(rng, tmp_
         x = rng.normal(size=(5, 2))
         np.testing.assert_array_equal(back.evaluate(x), net.evaluate(x))
         assert back.evaluate(x, dtype=np.float32).dtype == np.float32
+
+
+def test_binary_file_named_nnet_is_refused_by_every_reader(tmp_path):
+    from verigan.networks.nnet import read_header_comments
+
+    path = tmp_path / "image.nnet"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    for read in (read_header_comments, load_nnet):
+        with pytest.raises(InputError, match="image.nnet: cannot read as NNet text"):
+            read(path)
+
+
+def test_normalisation_that_overflows_when_fused_names_the_file(tmp_path):
+    lines = ["// tiny", "1,1,1,1,", "1,1,", "0,", "-1.0,", "1.0,", "0.5,10.0,", "1e-310,3.0,", "4.0,", "1.0,"]
+    path = tmp_path / "tiny_range.nnet"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="tiny_range.nnet: the header's normalisation: .* overflows float64"):
+        load_nnet(path)
+    lines[7] = "2.0,3.0,"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="tiny_range.nnet: --input-scale: .* overflows float64"):
+        load_nnet(path, input_scale=[1e-320])
+    load_nnet(path, input_scale=[1e300])  # the domain becomes unbounded: no overflow warning (errors raise here)

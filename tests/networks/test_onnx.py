@@ -336,3 +336,17 @@ def test_identity_of_a_constant_is_a_constant(rng, tmp_path):
     nodes = [_node("Identity", ["w"], "w_shared"), _node("Gemm", ["x", "w_shared"], "y", transB=1)]
     net = load_onnx(_save(_model(nodes, dict(w=w), ["N", 3], ["N", 2]), tmp_path / "i.onnx"))
     np.testing.assert_array_equal(net.weights[0], w)
+
+
+def test_weights_that_overflow_when_read_are_refused_without_warnings(tmp_path):
+    # Finite constants whose product (Gemm alpha, or two linear ops fused) overflows float64: one InputError
+    # naming the file, no RuntimeWarning (which the strict test fixture turns into FloatingPointError).
+    big = np.full((2, 3), 1e308)
+    gemm = _node("Gemm", ["x", "w"], "y", name="dense", transB=1, alpha=10.0)
+    path = _save(_model([gemm], {"w": big}, ["N", 3], ["N", 2]), tmp_path / "alpha.onnx")
+    with pytest.raises(InputError, match="alpha.onnx: .*NaN or infinite"):
+        load_onnx(path)
+    nodes = [_node("MatMul", ["x", "w1"], "a"), _node("MatMul", ["a", "w2"], "y")]
+    model = _model(nodes, dict(w1=np.full((3, 3), 1e308), w2=np.full((3, 2), 1e308)), ["N", 3], ["N", 2])
+    with pytest.raises(InputError, match="fused.onnx: .*NaN or infinite"):
+        load_onnx(_save(model, tmp_path / "fused.onnx"))

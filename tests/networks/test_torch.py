@@ -118,6 +118,18 @@ def test_load_pt_refuses_unsafe_or_foreign_content(tmp_path):
         load_pt(tmp_path / "absent.pt")
 
 
+def test_load_pt_refuses_garbage_that_upsets_the_unpickler(tmp_path):
+    # Text junk reaches the weights-only unpickler, which raises KeyError (a memo lookup), not UnpicklingError.
+    (tmp_path / "text.pt").write_text("hello world\nthis is junk\n")
+    with pytest.raises(InputError, match=r"text.pt: not a readable torch file \(KeyError"):
+        load_pt(tmp_path / "text.pt")
+
+
+def test_save_pt_into_a_missing_folder_names_the_file(rng, tmp_path):
+    with pytest.raises(InputError, match="c.pt: cannot write"):
+        save_pt(random_network(rng, [2, 3, 1]), tmp_path / "absent" / "c.pt")
+
+
 def test_no_clip_layer_for_the_nnet_no_domain_sentinel(rng):
     big = np.finfo(np.float64).max
     net = random_network(rng, [3, 4, 2]).with_domain([-big] * 3, [big] * 3)

@@ -209,3 +209,25 @@ def test_new_parameters_default_to_the_old_renderer():
     params = render.RendererParams()
     assert params.paint_blur == 0.0 and params.tyre_broad == 0.0 and params.tyre_edge == 2.0
     assert params.noise_blur == 0.0
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"hfov": 0}, "hfov = 0.0 must be between 0 and 180"),
+        ({"hfov": 200}, "hfov = 200.0 must be between 0 and 180"),
+        ({"cam_height": -2}, "cam_height = -2.0 must be > 0"),
+        ({"dash_period": 0}, "dash_period = 0.0 must be > 0"),
+        ({"paint_blur": -1}, "paint_blur = -1.0 must be ≥ 0"),
+        ({"asphalt": 1e300}, "asphalt = 1e\\+300 must be ≥ 0 and ≤ 255"),
+        ({"tyre_streaks": 10**9}, "tyre_streaks = 1000000000 must be ≥ 0 and ≤ 1000"),
+        ({"tyre_streaks": 2.5}, "tyre_streaks = 2.5 is not an integer"),
+        ({"texture_seed": -1}, "texture_seed = -1 must be ≥ 0"),
+        ({"tyre_width_min": 2.0}, "tyre_width_min 2.0 exceeds tyre_width_max"),
+        ({"tdz_bars": [[float("nan"), 1, 1, 1]]}, "tdz_bars need finite values"),
+    ],
+)
+def test_params_from_dict_refuses_impossible_scenes(values, message):
+    # each of these rendered garbage, divided by zero, raised an internal error or hung before
+    with pytest.raises(InputError, match=f"p.json: .*{message}"):
+        render.RendererParams.from_dict(values, source="p.json")

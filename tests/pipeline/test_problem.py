@@ -55,6 +55,10 @@ def test_published_example_reads_the_full_network():
         ('dynamics = "math:no_such_function"', "math has no function 'no_such_function'"),
         ('network = "gen.nnet"', "either `network` or `generator` and `controller`"),
         ("latent_bound = -1.0", "latent_bound -1.0 must be positive"),
+        ("latent_bound = inf", "latent_bound inf must be positive and finite"),
+        ("image_scale = nan", "image_scale nan must be finite"),
+        ("image_shift = -inf", "image_shift -inf must be finite"),
+        ("coeffs = [nan, 1.0]", r"coeffs \[nan, 1.0\] must be finite"),
     ],
 )
 def test_top_level_refusals(tmp_path, extra, message):
@@ -73,6 +77,7 @@ def test_top_level_refusals(tmp_path, extra, message):
         ("[state]\nsize = 3", "unknown key state.size"),
         ("[initial]\nlower = [1, 1]\nupper = [0, 0]", "initial.lower .* exceeds"),
         ("[initial]\nmax_steps = 1.5", "initial.max_steps: must be an integer"),
+        ("[initial]\nlower = [100, 0]\nupper = [200, 1]", "the initial region .* lies outside the state box"),
         ("[failure]\nsafe_lower = [1, 1]\nsafe_upper = [0, 0]", "failure.safe_lower .* must be below"),
     ],
 )
@@ -96,6 +101,9 @@ def test_table_refusals(tmp_path, table, message):
         ({"max_splits": 2.5}, "settings.max_splits must be int"),
         ({"tol": -1.0}, "settings.tol = -1.0 is out of range"),
         ({"grid_exit": "wrap"}, "settings.grid_exit = 'wrap' is out of range"),
+        ({"tol": float("inf")}, "settings.tol = inf is out of range"),
+        ({"r_max": float("inf")}, "settings.r_max = inf is out of range"),
+        ({"seed": -1}, "settings.seed = -1 is out of range"),
     ],
 )
 def test_settings_refusals(tmp_path, settings, message):

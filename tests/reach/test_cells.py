@@ -76,6 +76,27 @@ def test_load_bounds_missing_and_corrupt_files(tmp_path):
     assert "note" not in load_bounds(path).settings
 
 
+def test_load_bounds_refuses_npy_and_non_npy_members(tmp_path):
+    import io
+    import zipfile
+
+    g = grid(p=(-11, 11, 2), theta=(-30, 30, 2))
+    single = tmp_path / "single.npz"
+    np.save(single.with_suffix(".npy"), np.zeros((2, 2)))
+    single.with_suffix(".npy").rename(single)  # an .npy file under an .npz name
+    with pytest.raises(StoreError, match="single.npz: a single .npy array, not an .npz bounds file"):
+        load_bounds(single)
+    good = write_bounds(tmp_path / "good.npz", g, -1.0, 1.0)
+    member = tmp_path / "member.npz"
+    with np.load(good) as data, zipfile.ZipFile(member, "w") as z:
+        for key in data.files:
+            buffer = io.BytesIO()
+            np.save(buffer, data[key])
+            z.writestr(f"{key}.npy", b"junk, not npy data" if key == "phi_max" else buffer.getvalue())
+    with pytest.raises(StoreError, match="member.npz: phi_max is not a .npy array"):
+        load_bounds(member)
+
+
 def test_index_ranges_closed_and_clamped():
     g = Grid(np.array([0.0, 1.0, 2.0, 3.0]), np.array([-1.0, 0.0, 1.0]))
     boxes = np.array(

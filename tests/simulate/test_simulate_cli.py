@@ -46,3 +46,31 @@ def test_simulate_errors(tmp_path, rng, capsys):
     assert "(z1, z2, p, θ)" in capsys.readouterr().err
     assert main(["simulate", "--controller", str(c), "--generator", str(g), "--out", str(tmp_path / "o.csv")]) == 2
     assert "npz" in capsys.readouterr().err
+
+
+def _one_line_error(capsys, args, *fragments):
+    assert main(["simulate", *args]) == 2, args
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("verigan: error: "), err
+    assert len(err.strip().splitlines()) == 1, err
+    for fragment in fragments:
+        assert fragment in err, err
+
+
+def test_simulate_refuses_non_finite_options_starts_off_the_generator_and_unwritable_out(tmp_path, rng, capsys):
+    c, g = _nets(tmp_path, rng)
+    base = ["--controller", str(c), "--generator", str(g), "--out", str(tmp_path / "s.npz"), "--no-figures"]
+    _one_line_error(capsys, [*base, "--duration", "inf"], "--duration inf: must be finite")
+    _one_line_error(capsys, [*base, "--duration", "nan"], "--duration nan: must be finite")
+    _one_line_error(capsys, [*base, "--latent-bound", "inf"], "--latent-bound inf: must be finite")
+    _one_line_error(capsys, [*base, "--p-range", "nan", "1"], "--p-range nan 1: must be finite")
+    _one_line_error(capsys, [*base, "--image-scale", "nan"], "--image-scale nan")
+    assert main(["simulate", *base, "--seed", "-1"]) == 2
+    assert "Invalid value for '--seed'" in capsys.readouterr().err
+    bounded = random_network(rng, (4, 8, 128), scale=0.3).with_domain([-1, -1, -11, -30], [1, 1, 11, 30])
+    save_nnet(bounded, tmp_path / "bounded.nnet")
+    args = [*base, "--generator", str(tmp_path / "bounded.nnet"), "--p-range", "100", "200"]
+    _one_line_error(capsys, args, "--p-range 100 200 --theta0 0: starts outside the domain", "bounded.nnet")
+    (tmp_path / "taken.npz").mkdir()
+    _one_line_error(capsys, [*base, "--out", str(tmp_path / "taken.npz")], "taken.npz: cannot write")
+    assert not (tmp_path / "s.npz").exists()

@@ -11,7 +11,13 @@ from verigan.cli.render import progress_bar, read_params
 
 @click.command()
 @click.option("--n", "n", type=click.IntRange(min=1), default=10000, show_default=True, help="Number of states.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the states and the nuisance variation.")
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of the states and the nuisance variation.",
+)
 @click.option(
     "--downtrack",
     nargs=2,

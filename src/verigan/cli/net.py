@@ -62,7 +62,11 @@ def eval_(file, inputs, out, dtype, nnet_normalization, input_scale):
     if not np.isfinite(x).all():
         raise InputError(f"{inputs}: contains NaN or infinite values")
     y = net.evaluate(x, dtype=np.dtype(dtype))
-    np.save(out, y)
+    try:
+        with open(out, "wb") as f:  # exactly this path (np.save would add .npy to another name)
+            np.save(f, y)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
     click.echo(f"wrote {out} {y.shape}")
 
 
@@ -221,8 +225,11 @@ def read_npy(path: Path) -> np.ndarray:
         x = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, EOFError) as e:
         raise InputError(f"{path}: not a readable .npy array ({e})") from None
-    if not np.issubdtype(x.dtype, np.number):
-        raise InputError(f"{path}: dtype {x.dtype} is not numeric")
+    if not isinstance(x, np.ndarray):  # an .npz archive
+        x.close()
+        raise InputError(f"{path}: an .npz archive, expected one .npy array")
+    if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
+        raise InputError(f"{path}: dtype {x.dtype} is not a real number type")
     return np.asarray(x, dtype=np.float64)

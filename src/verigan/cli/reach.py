@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from verigan._errors import InputError
+from verigan._errors import InputError, ProblemError
 from verigan.cli._options import load_network, network_conventions
 
 PAPER_COEFFS = (-0.74, -0.44)
@@ -146,11 +146,33 @@ def cli(
         raise InputError(f"--out {out}: would overwrite --bounds")
     if refine and network_path is None:
         raise InputError("--refine needs --network (the full network whose control bounds are refined)")
+    if np.isnan([*init_p, *init_theta]).any():
+        raise InputError("--init-p and --init-theta must be numbers, not NaN")
+    for name, values in (
+        ("--margin", (margin,)),
+        ("--coeffs", coeffs),
+        ("--latent-bound", (latent_bound,)),
+        ("--tol", (tol,)),
+    ):
+        if not np.isfinite(values).all():
+            raise InputError(f"{name} {' '.join(f'{v:g}' for v in values)}: must be finite")
+    if refine and not (latent_bound > 0 and tol > 0):
+        raise InputError(f"--refine needs --latent-bound > 0 and --tol > 0, got {latent_bound} and {tol}")
     bounds = load_bounds(bounds_path)
     grid, table = bounds.grid, bounds.table
     part = table.partition
+    (p_lo, t_lo), (p_hi, t_hi) = grid.domain
+    if init_p[1] < p_lo or init_p[0] > p_hi or init_theta[1] < t_lo or init_theta[0] > t_hi:
+        raise InputError(
+            f"--init-p {init_p[0]:g} {init_p[1]:g} --init-theta {init_theta[0]:g} {init_theta[1]:g}: "
+            f"the initial region lies outside the grid of {bounds_path} "
+            f"(p ∈ [{p_lo:g}, {p_hi:g}] m, θ ∈ [{t_lo:g}, {t_hi:g}]°)"
+        )
     start = time.perf_counter()
-    graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
+    try:
+        graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
+    except ProblemError as e:
+        raise ProblemError(f"{bounds_path}: {e}", hint=e.hint) from None
     r1 = p1.solve(graph, part.off_runway())
     t_p1 = time.perf_counter() - start
     start = time.perf_counter()
@@ -219,8 +241,11 @@ def cli(
             )
         )
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out, **results)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(out, **results)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
     click.echo(f"wrote {out}")
     if figures:
         _figures(out, results)

@@ -22,11 +22,16 @@ from verigan.cli._options import load_network, network_conventions
 EMBEDDED = "embedded:"
 
 
-def load_generator(spec: str, nnet_normalization, input_scale, image_scale, image_shift):
+def load_generator(spec: str, nnet_normalization, input_scale, image_scale, image_shift, option="--generator"):
     """A generator from a file or ``embedded:supervised|adversarial``, mapped to the [0, 1] images."""
+    if not (np.isfinite(image_scale) and np.isfinite(image_shift)):
+        raise InputError(f"--image-scale {image_scale:g} --image-shift {image_shift:g}: must be finite")
     if spec.startswith(EMBEDDED):
-        from verigan.networks.embedded import embedded_generator
+        from verigan.networks.embedded import GENERATOR_KINDS, embedded_generator
 
+        if spec[len(EMBEDDED) :] not in GENERATOR_KINDS:
+            shipped = ", ".join(EMBEDDED + k for k in GENERATOR_KINDS)
+            raise InputError(f"{option} {spec}: no such embedded generator (shipped: {shipped})")
         net = embedded_generator(spec[len(EMBEDDED) :])
     else:
         net = load_network(Path(spec), nnet_normalization, input_scale)
@@ -45,6 +50,11 @@ def read_data(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(f"--data {path}: no such file or folder")
     else:
         raise InputError(f"--data {path}: expected an .h5 file or an X-Plane folder with labels.csv")
+    if len(images) == 0:
+        raise InputError(f"--data {path}: no images")
+    lo, hi = float(np.min(images)), float(np.max(images))
+    if lo < -1e-6 or hi > 1 + 1e-6:
+        raise InputError(f"--data {path}: image values span [{lo:g}, {hi:g}], expected images in [0, 1]")
     return np.asarray(images, dtype=np.float64), np.asarray(states, dtype=np.float64)
 
 
@@ -133,6 +143,8 @@ def cli(
 
     if out.suffix != ".npz":
         raise InputError(f"--out {out}: expected a .npz path")
+    if out.is_dir():
+        raise InputError(f"--out {out}: cannot write (Is a directory)")
     images, states = read_data(data)
     if max_images is not None:
         images, states = images[:max_images], states[:max_images]
@@ -140,12 +152,13 @@ def cli(
     specs = {"generator": generator} if compare is None else {"generator": generator, "compare": compare}
     results, sampled, nets, timings = {}, {}, {}, {}
     for key, spec in specs.items():
-        net = load_generator(spec, nnet_normalization, input_scale, image_scale, image_shift)
+        net = load_generator(spec, nnet_normalization, input_scale, image_scale, image_shift, f"--{key}")
         if net.n_inputs != 4 or net.n_outputs != images[0].size:
             raise InputError(
                 f"--{key} {spec}: takes {net.n_inputs} inputs and gives {net.n_outputs} outputs; a generator "
                 f"takes (z1, z2, p, θ) and gives the {images[0].size} pixels of the images in {data}"
             )
+        _check_states_in_domain(net, states[:, :2], state_radius, f"--{key} {spec}", data)
         nets[key] = net
     for key, net in nets.items():
         start = time.perf_counter()
@@ -199,8 +212,11 @@ def cli(
                 f"{prefix}seconds": timings[key],
             }
         )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out, **arrays)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(out, **arrays)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
     for key, r in results.items():
         gap = r.upper - r.lower
         click.echo(
@@ -213,6 +229,20 @@ def cli(
     if figures:
         for path in _figures(out, images, states, results, nets, specs):
             click.echo(f"wrote {path}")
+
+
+def _check_states_in_domain(net, states, radius: float, what: str, data: Path) -> None:
+    """Refuse images whose state box lies outside the generator's input domain (it could not generate them)."""
+    if net.domain is None:
+        return
+    lo, hi = net.domain[0][2:], net.domain[1][2:]
+    outside = ((states + radius) < lo) | ((states - radius) > hi)
+    if outside.any():
+        i, d = (int(k) for k in np.argwhere(outside)[0])
+        raise InputError(
+            f"--data {data}: image {i} has {('p', 'θ')[d]} = {states[i, d]:g}, outside the domain "
+            f"[{lo[d]:g}, {hi[d]:g}] of {what} ({int(outside.any(axis=1).sum())} such images)"
+        )
 
 
 def _figures(out: Path, images, states, results, nets, specs) -> list[Path]:

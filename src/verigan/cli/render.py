@@ -51,7 +51,9 @@ def progress_bar(total: int, label: str):
     help="CSV with header columns p,theta,downtrack (m, degrees, m).",
 )
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Where to write (N, 8, 16) .npy.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the nuisance variation.")
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the nuisance variation."
+)
 @click.option(
     "--params",
     "params_path",
@@ -68,18 +70,31 @@ def progress_bar(total: int, label: str):
 )
 def cli(states_path, out, seed, params_path, capture_out):
     """Render TinyTaxiNet observations (N, 8, 16) float32 for the states of a CSV file."""
-    import numpy as np
-
     from verigan.observations import datasets, render
 
+    for option, path in (("--out", out), ("--capture", capture_out)):
+        if path is not None and (path.is_dir() or not path.parent.is_dir()):
+            why = "Is a directory" if path.is_dir() else f"no folder {path.parent}"
+            raise InputError(f"{option} {path}: cannot write ({why})")
     states = datasets.read_states_csv(states_path)
     if states.shape[0] == 0:
         raise InputError(f"{states_path}: no states (only a header?)")
     params = read_params(params_path)
     with progress_bar(states.shape[0], "rendering") as update:
         images = render.render(states, seed=seed, params=params, progress=update)
-    np.save(out, images)
+    save_npy(out, images, "--out")
     click.echo(f"wrote {out} {images.shape}")
     if capture_out is not None:
-        np.save(capture_out, render.render_capture(states, seed=seed, params=params))
+        save_npy(capture_out, render.render_capture(states, seed=seed, params=params), "--capture")
         click.echo(f"wrote {capture_out}")
+
+
+def save_npy(path: Path, array, option: str) -> None:
+    """``np.save`` to exactly ``path`` (np.save would append .npy to another name), one error if it cannot."""
+    import numpy as np
+
+    try:
+        with open(path, "wb") as f:
+            np.save(f, array)
+    except OSError as e:
+        raise InputError(f"{option} {path}: cannot write ({e.strerror})") from None

@@ -65,6 +65,8 @@ def cli(
     from verigan.pipeline import problem as pb
     from verigan.pipeline.run import run
 
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: is a file; the output is a folder (report.html, summary.json, store/)")
     problem = pb.load_problem(config) if config is not None else pb.embedded_problem()
     changes = {
         k: v
@@ -86,8 +88,8 @@ def cli(
             raise InputError(f"--grid {grid[0]} {grid[1]}: must be positive")
         fields["grid"] = tuple(grid)
     if latent_bound is not None:
-        if not latent_bound > 0:
-            raise InputError(f"--latent-bound {latent_bound}: must be positive")
+        if not 0 < latent_bound < float("inf"):
+            raise InputError(f"--latent-bound {latent_bound}: must be positive and finite")
         fields["latent_bound"] = latent_bound
     problem = dataclasses.replace(problem, **fields)
 

@@ -22,8 +22,8 @@ FIELDS = ("p", "theta", "downtrack", "p_true", "theta_true", "p_hat", "theta_hat
 
 
 def load_controller(spec: str, normalization: str):
-    """The controller from a file, or the shipped one for ``embedded``."""
-    if spec == "embedded":
+    """The controller from a file, or the shipped one for ``embedded`` (or ``embedded:controller``)."""
+    if spec in ("embedded", "embedded:controller"):
         from verigan.networks.embedded import embedded_controller
 
         return embedded_controller()
@@ -74,7 +74,9 @@ def load_controller(spec: str, normalization: str):
     help="Seconds simulated (control every 1 s).",
 )
 @click.option("--latent-bound", type=click.FloatRange(min=0.0, min_open=True), default=0.8, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the renderer and the latents.")
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seeds the renderer and the latents."
+)
 @click.option("--image-scale", type=float, default=0.5, show_default=True, help="Image = scale · G + shift.")
 @click.option("--image-shift", type=float, default=0.5, show_default=True)
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write the PNG figures.")
@@ -102,6 +104,17 @@ def cli(
 
     if out.suffix != ".npz":
         raise InputError(f"--out {out}: expected a .npz path")
+    if out.is_dir():
+        raise InputError(f"--out {out}: cannot write (Is a directory)")
+    for name, values in (
+        ("--p-range", p_range),
+        ("--theta0", (theta0,)),
+        ("--downtrack0", (downtrack0,)),
+        ("--duration", (duration,)),
+        ("--latent-bound", (latent_bound,)),
+    ):
+        if not np.isfinite(values).all():
+            raise InputError(f"{name} {' '.join(f'{v:g}' for v in values)}: must be finite")
     ctrl = load_controller(controller, controller_normalization)
     if ctrl.n_inputs != 128 or ctrl.n_outputs != 2:
         raise InputError(f"--controller {controller}: maps {ctrl.n_inputs} -> {ctrl.n_outputs}, expected 128 -> 2")
@@ -110,6 +123,13 @@ def cli(
         raise InputError(
             f"--generator {generator}: maps {gen.n_inputs} -> {gen.n_outputs}, expected (z1, z2, p, θ) -> 128"
         )
+    if gen.domain is not None:
+        (p_lo, t_lo), (p_hi, t_hi) = gen.domain[0][2:], gen.domain[1][2:]
+        if min(p_range) < p_lo or max(p_range) > p_hi or not t_lo <= theta0 <= t_hi:
+            raise InputError(
+                f"--p-range {p_range[0]:g} {p_range[1]:g} --theta0 {theta0:g}: starts outside the domain of "
+                f"--generator {generator} (p ∈ [{p_lo:g}, {p_hi:g}] m, θ ∈ [{t_lo:g}, {t_hi:g}]°)"
+            )
     p0 = np.linspace(p_range[0], p_range[1], starts)
     observers = {
         "rendered": rendered_observer(seed),
@@ -131,8 +151,11 @@ def cli(
     )
     for name, t in runs.items():
         arrays.update({f"{name}_{field}": getattr(t, field) for field in FIELDS})
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out, **arrays)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(out, **arrays)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
     for name, t in runs.items():
         off = int(np.sum(np.any(np.abs(t.p) > 10.0, axis=1)))
         click.echo(

@@ -54,7 +54,9 @@ def read_training_data(path) -> TrainingData:
     from verigan.observations.datasets import read_h5
 
     states, images = read_h5(path)
-    if images.size and (images.min() < -1e-6 or images.max() > 1 + 1e-6):
+    if len(images) == 0:
+        raise InputError(f"{path}: no images to train on (X_train and y_train are empty)")
+    if images.min() < -1e-6 or images.max() > 1 + 1e-6:
         raise InputError(f"{path}: y_train values span [{images.min():g}, {images.max():g}], expected images in [0, 1]")
     return TrainingData(states, images)
 

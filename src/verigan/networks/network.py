@@ -172,6 +172,14 @@ class Network:
         if m.shape[1] != self.n_outputs:
             raise InputError(f"affine map takes {m.shape[1]} inputs, the network has {self.n_outputs} outputs")
         c = np.zeros(m.shape[0]) if offset is None else np.asarray(offset, dtype=np.float64)
+        if not (np.isfinite(m).all() and np.isfinite(c).all()):
+            raise InputError(
+                "the affine map after the network (a control law's coefficients, or an image scale and shift) "
+                "has NaN or infinite entries"
+            )
         ws, bs = list(fused.weights), list(fused.biases)
-        ws[-1], bs[-1] = m @ ws[-1], m @ bs[-1] + c
+        with np.errstate(over="ignore", invalid="ignore"):
+            ws[-1], bs[-1] = m @ ws[-1], m @ bs[-1] + c
+        if not (np.isfinite(ws[-1]).all() and np.isfinite(bs[-1]).all()):
+            raise InputError("the affine map after the network overflows float64 when folded into its last layer")
         return Network(tuple(ws), tuple(bs), domain=self.domain)

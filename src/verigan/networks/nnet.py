@@ -82,6 +82,8 @@ def read_header_comments(path) -> list[str]:
         return _Lines(path, path.read_text()).comments
     except OSError as e:
         raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: cannot read as NNet text ({e})") from None
 
 
 def load_nnet(path, *, normalization: str = "apply", input_scale=None) -> Network:
@@ -158,9 +160,21 @@ def load_nnet(path, *, normalization: str = "apply", input_scale=None) -> Networ
             domain=(np.array(mins), np.array(maxs)),
         )
     network = Network(tuple(weights), tuple(biases), **kwargs)
+    _check_fused(network, f"{path}: the header's normalisation")
     if input_scale is not None:
         network = scale_inputs(network, input_scale, source=path)
     return network
+
+
+def _check_fused(network: Network, what: str) -> None:
+    """Refuse transforms that overflow float64 when folded into the weights (as the verifier does)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            network.fused()
+        except InputError:
+            raise InputError(
+                f"{what}: folded into the weights, it overflows float64 (a value too small or too large)"
+            ) from None
 
 
 def scale_inputs(network: Network, input_scale, *, source=None) -> Network:
@@ -171,18 +185,26 @@ def scale_inputs(network: Network, input_scale, *, source=None) -> Network:
         raise InputError(f"{where}--input-scale has {s.size} values, the network has {network.n_inputs} inputs")
     if not np.all(np.isfinite(s)) or np.any(s == 0):
         raise InputError(f"{where}--input-scale values must be finite and non-zero")
-    domain = None if network.domain is None else (network.domain[0] * s, network.domain[1] * s)
-    if domain is not None and np.any(s < 0):
-        domain = (np.minimum(*domain), np.maximum(*domain))
-    return Network(
-        network.weights,
-        network.biases,
-        input_offset=network.input_offset * s,
-        input_scale=network.input_scale * s,
-        output_offset=network.output_offset,
-        output_scale=network.output_scale,
-        domain=domain,
-    )
+    with np.errstate(over="ignore"):  # a domain bound beyond float64 is unbounded
+        domain = None if network.domain is None else (network.domain[0] * s, network.domain[1] * s)
+        if domain is not None and np.any(s < 0):
+            domain = (np.minimum(*domain), np.maximum(*domain))
+        try:
+            scaled = Network(
+                network.weights,
+                network.biases,
+                input_offset=network.input_offset * s,
+                input_scale=network.input_scale * s,
+                output_offset=network.output_offset,
+                output_scale=network.output_scale,
+                domain=domain,
+            )
+        except InputError:
+            scaled = None
+    if scaled is None:
+        raise InputError(f"{where}--input-scale: the scaled input transform overflows float64")
+    _check_fused(scaled, f"{where}--input-scale")
+    return scaled
 
 
 def _fmt(x: float) -> str:

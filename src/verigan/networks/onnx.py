@@ -530,8 +530,9 @@ def load_onnx(path) -> Network:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise InputError(f"{path}: invalid ONNX model ({first})") from None
     reader = _Reader(path, model)
-    items, n_in, n_out = reader.read()
-    return _to_network(items, n_in, n_out, reader.error)
+    with np.errstate(over="ignore", invalid="ignore"):  # overflowing constants are refused by `Network`
+        items, n_in, n_out = reader.read()
+        return _to_network(items, n_in, n_out, reader.error)
 
 
 def _cast(value, dtype, what: str, path) -> np.ndarray:

@@ -167,6 +167,8 @@ def save_pt(network: Network, path, *, dtype: str = "float64", clip_domain: bool
         torch.save(module, Path(path))
     except OSError as e:
         raise InputError(f"{path}: cannot write ({e.strerror})") from None
+    except RuntimeError as e:  # e.g. "Parent directory ... does not exist."
+        raise InputError(f"{path}: cannot write ({_first_line(e)})") from None
 
 
 def load_pt(path) -> Network:
@@ -196,8 +198,10 @@ def load_pt(path) -> Network:
                 f"{', '.join(_SAFE[1:])} (loaded with weights_only=True)"
             ) from None
         raise InputError(f"{path}: not a readable torch file ({_first_line(e)})") from None
-    except (RuntimeError, EOFError, OSError, ValueError, AttributeError) as e:
-        raise InputError(f"{path}: not a readable torch file ({_first_line(e)})") from None
+    except Exception as e:  # the unpickler raises KeyError, IndexError, ... on garbage
+        text = _first_line(e)
+        what = text if text == type(e).__name__ else f"{type(e).__name__}: {text}"
+        raise InputError(f"{path}: not a readable torch file ({what})") from None
     if isinstance(obj, dict):
         raise InputError(
             f"{path}: holds a dict (a state dict?), not a module",

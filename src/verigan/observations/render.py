@@ -149,9 +149,64 @@ class RendererParams:
                     raise InputError(f"{source}: tdz_bars must be a list of [v_start, length, u_inner, width]")
             elif isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
                 raise InputError(f"{source}: parameter {name} = {value!r} is not a finite number")
+            elif name in _INTEGER and not float(value).is_integer():
+                raise InputError(f"{source}: parameter {name} = {value!r} is not an integer")
             else:
-                clean[name] = int(value) if name in ("tyre_streaks", "texture_seed") else float(value)
-        return cls(**clean)
+                clean[name] = int(value) if name in _INTEGER else float(value)
+        params = cls(**clean)
+        params._check(source)
+        return params
+
+    def _check(self, source: str) -> None:
+        """Refuse values no camera or runway can have (they would render garbage, divide by 0 or hang)."""
+        ranges = {name: (0.0, False, np.inf) for name in _POSITIVE}
+        ranges.update({name: (0.0, True, np.inf) for name in _NON_NEGATIVE})
+        ranges.update({name: (0.0, True, 255.0) for name in _GRAY})
+        ranges.update(tyre_heavy=(0.0, True, 1.0), tyre_clean=(0.0, True, 1.0), tyre_streaks=(0, True, MAX_STREAKS))
+        for name, (low, closed, high) in ranges.items():
+            value = getattr(self, name)
+            if not ((value >= low if closed else value > low) and value <= high):
+                what = f"{'≥' if closed else '>'} {low:g}" + (f" and ≤ {high:g}" if np.isfinite(high) else "")
+                raise InputError(f"{source}: parameter {name} = {value!r} must be {what}")
+        if not 0.0 < self.hfov < 180.0:
+            raise InputError(f"{source}: parameter hfov = {self.hfov!r} must be between 0 and 180 degrees")
+        if self.tyre_width_min > self.tyre_width_max:
+            raise InputError(f"{source}: tyre_width_min {self.tyre_width_min!r} exceeds tyre_width_max")
+        if any(bar[1] <= 0 or bar[3] <= 0 or not np.isfinite(bar).all() for bar in self.tdz_bars):
+            raise InputError(f"{source}: tdz_bars need finite values and positive length and width")
+
+
+_INTEGER = ("tyre_streaks", "texture_seed")
+_POSITIVE = (
+    "cam_height",
+    "runway_width",
+    "dash_period",
+    "haze_distance",
+    "tyre_transition",
+    "tyre_along",
+    "tyre_edge",
+    "tyre_width_min",
+    "tyre_width_max",
+)
+_NON_NEGATIVE = (
+    "edge_line_width",
+    "center_width",
+    "dash_length",
+    "shoulder_width",
+    "paint_blur",
+    "tyre_spread",
+    "tyre_broad",
+    "tyre_broad_spread",
+    "gain_sd",
+    "offset_sd",
+    "tyre_sd",
+    "noise_sd",
+    "noise_blur",
+    "texture_seed",
+)
+_GRAY = ("asphalt", "paint", "shoulder", "grass", "sky", "haze")
+MAX_STREAKS = 1000
+"""Most tyre streaks a parameter file may ask for (the calibrated scene has 40; each costs render time)."""
 
 
 def default_params() -> RendererParams:

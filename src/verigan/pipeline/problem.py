@@ -238,6 +238,8 @@ def load_problem(path) -> Problem:
             raise ProblemError(f"{path}: `generator` and `controller` go together")
         generator, controller, network = c.network(data, "generator"), c.network(data, "controller"), None
     coeffs = tuple(c.numbers(data, "coeffs", None, PAPER_COEFFS))
+    if not all(math.isfinite(v) for v in coeffs):
+        raise ProblemError(f"{path}: coeffs {list(coeffs)} must be finite")
     names = c.strings(state, "state.names", 2, base.state_names)
     lower = c.numbers(state, "state.lower", 2, base.state_lower)
     upper = c.numbers(state, "state.upper", 2, base.state_upper)
@@ -254,12 +256,22 @@ def load_problem(path) -> Problem:
     init_hi = c.numbers(initial, "initial.upper", 2, base.initial_upper)
     if not all(a <= b for a, b in zip(init_lo, init_hi, strict=True)):
         raise ProblemError(f"{path}: initial.lower {init_lo} exceeds initial.upper {init_hi}")
+    if any(a > u or b < lo for a, b, lo, u in zip(init_lo, init_hi, lower, upper, strict=True)):
+        raise ProblemError(
+            f"{path}: the initial region [{init_lo}, {init_hi}] lies outside the state box "
+            f"state.lower {lower}, state.upper {upper}"
+        )
     max_steps = c.integer(initial, "initial.max_steps", base.max_steps)
     if max_steps < 0:
         raise ProblemError(f"{path}: initial.max_steps {max_steps} must be ≥ 0")
     latent_bound = c.number(data, "latent_bound", base.latent_bound)
-    if not latent_bound > 0:
-        raise ProblemError(f"{path}: latent_bound {latent_bound} must be positive")
+    if not (latent_bound > 0 and math.isfinite(latent_bound)):
+        raise ProblemError(f"{path}: latent_bound {latent_bound} must be positive and finite")
+    image_scale = c.number(data, "image_scale", base.image_scale)
+    image_shift = c.number(data, "image_shift", base.image_shift)
+    for key, value in (("image_scale", image_scale), ("image_shift", image_shift)):
+        if not math.isfinite(value):
+            raise ProblemError(f"{path}: {key} {value} must be finite")
     dynamics = data.get("dynamics", TAXI)
     if not isinstance(dynamics, str):
         raise ProblemError(f'{path}: dynamics must be a string ("taxi" or "module:function")')
@@ -275,8 +287,8 @@ def load_problem(path) -> Problem:
         generator=generator,
         controller=controller,
         network=network,
-        image_scale=c.number(data, "image_scale", base.image_scale),
-        image_shift=c.number(data, "image_shift", base.image_shift),
+        image_scale=image_scale,
+        image_shift=image_shift,
         coeffs=coeffs,
         latent_bound=latent_bound,
         state_names=tuple(names),
@@ -314,10 +326,10 @@ def settings_from(path, table: dict, base: Settings | None = None) -> Settings:
 
 
 def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
-    """Refuse settings no run can use (non-positive tolerances or sizes); returns them unchanged."""
+    """Refuse settings no run can use (non-positive or infinite tolerances, sizes); returns them unchanged."""
     s = settings
     problems = [
-        ("tol", s.tol > 0),
+        ("tol", 0 < s.tol < math.inf),
         ("max_splits", s.max_splits >= 0),
         ("batch_size", s.batch_size >= 2),
         ("chunk_size", s.chunk_size >= 1),
@@ -325,10 +337,11 @@ def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
         ("branching", s.branching in BRANCHING),
         ("alpha_steps", s.alpha_steps >= 0),
         ("recall_images", s.recall_images >= 0),
-        ("recall_tol", s.recall_tol > 0),
+        ("recall_tol", 0 < s.recall_tol < math.inf),
         ("recall_max_splits", s.recall_max_splits >= 0),
         ("recall_chunk", s.recall_chunk >= 1),
-        ("r_max", s.r_max > 0),
+        ("r_max", 0 < s.r_max < math.inf),
+        ("seed", s.seed >= 0),
     ]
     for key, ok in problems:
         if not ok:

@@ -13,6 +13,7 @@ cell carries sound control bounds φ_min ≤ φ ≤ φ_max (degrees) over all la
 from __future__ import annotations
 
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -173,15 +174,25 @@ def load_bounds(path) -> BoundsFile:
     if not path.exists():
         raise InputError(f"{path}: no such file")
     try:
-        with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
-            arrays = {}
-            for key in data.files:
-                try:
-                    arrays[key] = data[key]
-                except ValueError as e:  # e.g. a pickled object array
-                    if key in REQUIRED_KEYS + OPTIONAL_CELL_KEYS:
-                        raise StoreError(f"{path}: {key} is not a plain numeric array ({e})") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        with open(path, "rb") as f:
+            loaded = np.load(f, allow_pickle=False)
+            if not isinstance(loaded, np.lib.npyio.NpzFile):
+                raise StoreError(f"{path}: a single .npy array, not an .npz bounds file (written by `verigan bounds`)")
+            with loaded as data:
+                arrays = {}
+                for key in data.files:
+                    try:
+                        value = data[key]
+                    except ValueError as e:  # e.g. a pickled object array
+                        if key in REQUIRED_KEYS + OPTIONAL_CELL_KEYS:
+                            raise StoreError(f"{path}: {key} is not a plain numeric array ({e})") from None
+                        continue
+                    if not isinstance(value, np.ndarray):  # a member that is not .npy data: its raw bytes
+                        if key in REQUIRED_KEYS + OPTIONAL_CELL_KEYS:
+                            raise StoreError(f"{path}: {key} is not a .npy array in the archive")
+                        continue
+                    arrays[key] = value
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as e:
         raise StoreError(f"{path}: not a readable .npz bounds file ({e})") from None
     missing = [key for key in REQUIRED_KEYS if key not in arrays]
     if missing:
