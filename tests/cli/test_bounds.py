@@ -91,6 +91,32 @@ def test_bad_input_is_one_line(tmp_path, rng, capsys):
     assert "--cells" in capsys.readouterr().err
 
 
+def test_bad_options_name_the_option_and_out_folders_are_created(tmp_path, rng, capsys):
+    """Each bad option is refused on its own line, before any work; --out's folder is created."""
+    path = _net(tmp_path, rng)
+    cases = [
+        (("--latent-bound", "inf"), "--latent-bound inf: must be finite"),
+        (("--latent-bound", "0"), "--latent-bound 0: must be positive"),
+        (("--tol", "inf"), "--tol inf: must be finite"),
+        (("--tol", "0"), "--tol 0: must be positive"),
+        (("--p-range", "-inf", "1"), "--p-range -inf 1: must be finite"),
+        (("--theta-range", "1", "1"), "--theta-range 1 1: must be increasing"),
+        (("--coeffs", "nan", "1"), "--coeffs nan 1: must be finite"),
+        (("--max-splits", "-1"), "--max-splits -1: must be at least 0"),
+        (("--batch-size", "1"), "--batch-size 1: must be at least 2"),
+        (("--grid", "0", "3"), "--grid 0 3: must be positive"),
+    ]
+    for extra, message in cases:
+        assert _run(path, tmp_path / "x.npz", *extra) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert not (tmp_path / "x.npz").exists()
+    assert _run(path, tmp_path, "--max-splits", "1") == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert _run(path, tmp_path / "new" / "deeper" / "b.npz", "--max-splits", "2") == 0
+    assert (tmp_path / "new" / "deeper" / "b.npz").is_file()
+
+
 def test_workers_give_the_results_of_one_process(tmp_path, rng):
     path = _net(tmp_path, rng)
     one, two = tmp_path / "one.npz", tmp_path / "two.npz"

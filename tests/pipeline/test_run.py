@@ -240,6 +240,11 @@ def test_a_foreign_or_corrupt_chunk_is_named(tmp_path):
     store.put(summary["bounds"]["store_key"], 1, {"phi_min": np.zeros(3)})
     with pytest.raises(StoreError, match="chunk-00001.npz: not a chunk of this grid"):
         run(problem, tmp_path / "out")
+    chunk = dict(np.load(store.folder(summary["bounds"]["store_key"]) / "chunk-00000.npz"))
+    chunk["phi_min"] = chunk["phi_max"] + 1.0  # readable, the right shape, but no interval
+    store.put(summary["bounds"]["store_key"], 1, chunk)
+    with pytest.raises(StoreError, match="chunk-00001.npz: control bounds that are not finite or have phi_min"):
+        run(problem, tmp_path / "out")
     (store.folder(summary["bounds"]["store_key"]) / "chunk-00001.npz").write_bytes(b"garbage")
     with pytest.raises(StoreError, match="chunk-00001.npz: unreadable store chunk"):
         run(problem, tmp_path / "out")

@@ -37,6 +37,25 @@ def test_corrupt_chunk_is_named(tmp_path):
         store.chunks("k")
 
 
+def test_a_chunk_that_is_npy_or_has_a_corrupt_member_is_named(tmp_path):
+    """Not only unreadable zips: a plain .npy under a chunk's name, and a zip whose member fails its CRC."""
+    import zipfile
+
+    store = Store(tmp_path)
+    bad = store.put("k", 1, {"a": np.arange(1000.0)})
+    with open(bad, "wb") as f:
+        np.save(f, np.zeros(3))
+    with pytest.raises(StoreError, match="chunk-00001.npz: unreadable store chunk .*single .npy"):
+        store.chunks("k")
+    with zipfile.ZipFile(bad, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("a.npy", b"\x93NUMPY" + b"x" * 4000)
+    data = bytearray(bad.read_bytes())
+    data[60:80] = b"\0" * 20  # inside the compressed member
+    bad.write_bytes(bytes(data))
+    with pytest.raises(StoreError, match="chunk-00001.npz: unreadable store chunk"):
+        store.chunks("k")
+
+
 def test_key_depends_on_every_part():
     a = np.arange(4.0)
     base = key_of({"tol": 0.1}, a)

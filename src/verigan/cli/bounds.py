@@ -73,6 +73,39 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
     }
 
 
+def _check_options(*, out: Path, **values) -> None:
+    """One line per bad option, before any file is read: finite numbers and ranges that make sense; the
+    folder of ``--out`` is created."""
+    finite = ("latent_bound", "p_range", "theta_range", "tol", "coeffs", "image_scale", "image_shift")
+    for name in finite:
+        if not np.isfinite(values[name]).all():
+            raise InputError(f"--{name.replace('_', '-')} {_show(values[name])}: must be finite")
+    rules = {
+        "latent_bound": (lambda v: v > 0, "must be positive"),
+        "grid": (lambda v: min(v) >= 1, "must be positive"),
+        "p_range": (lambda v: v[0] < v[1], "must be increasing"),
+        "theta_range": (lambda v: v[0] < v[1], "must be increasing"),
+        "tol": (lambda v: v > 0, "must be positive"),
+        "max_splits": (lambda v: v >= 0, "must be at least 0"),
+        "alpha_steps": (lambda v: v >= 0, "must be at least 0"),
+        "batch_size": (lambda v: v >= 2, "must be at least 2"),
+        "splits_per_round": (lambda v: v >= 1, "must be at least 1"),
+    }
+    for name, (ok, what) in rules.items():
+        if not ok(values[name]):
+            raise InputError(f"--{name.replace('_', '-')} {_show(values[name])}: {what}")
+    if out.is_dir():
+        raise InputError(f"--out {out}: is a folder, expected the .npz file to write")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot create its folder ({e.strerror})") from None
+
+
+def _show(value) -> str:
+    return " ".join(f"{v:g}" for v in np.atleast_1d(value))
+
+
 @click.command()
 @click.option("--network", type=click.Path(path_type=Path), help="Full network (z1, z2, p, θ) -> φ or (p̂, θ̂).")
 @click.option("--generator", type=click.Path(path_type=Path), help="Compose on the fly: the generator G(z, s).")
@@ -169,6 +202,11 @@ def cli(
     """
     from verigan.optimize import control_bounds
 
+    _check_options(
+        latent_bound=latent_bound, p_range=p_range, theta_range=theta_range, tol=tol, max_splits=max_splits,
+        alpha_steps=alpha_steps, batch_size=batch_size, splits_per_round=splits_per_round, grid=grid,
+        coeffs=coeffs, image_scale=image_scale, image_shift=image_shift, out=out,
+    )  # fmt: skip
     if (network is None) == (generator is None and controller is None):
         raise InputError("give either --network, or --generator and --controller")
     if network is None:
@@ -195,14 +233,6 @@ def cli(
     elif net.n_outputs != 1:
         raise InputError(f"{network or controller}: {net.n_outputs} outputs; expected φ (1) or (p̂, θ̂) (2)")
     n_p, n_t = grid
-    if n_p < 1 or n_t < 1:
-        raise InputError(f"--grid must be positive, got {n_p} {n_t}")
-    if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
-        raise InputError("--p-range and --theta-range must be increasing")
-    if not tol > 0 or max_splits < 0 or batch_size < 2 or splits_per_round < 1 or alpha_steps < 0:
-        raise InputError(
-            "--tol must be > 0, --max-splits >= 0, --batch-size >= 2, --splits-per-round >= 1 and --alpha-steps >= 0"
-        )
     p_edges = np.linspace(p_range[0], p_range[1], n_p + 1)
     t_edges = np.linspace(theta_range[0], theta_range[1], n_t + 1)
     settings = {

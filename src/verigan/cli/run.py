@@ -65,8 +65,6 @@ def cli(
     from verigan.pipeline import problem as pb
     from verigan.pipeline.run import run
 
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: is a file; the output is a folder (report.html, summary.json, store/)")
     problem = pb.load_problem(config) if config is not None else pb.embedded_problem()
     changes = {
         k: v

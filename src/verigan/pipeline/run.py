@@ -240,10 +240,18 @@ def compute_bounds(
     done = store.chunks(key)
     for i, chunk in done.items():
         size = spans[i][1].stop - spans[i][1].start if i < len(spans) else -1
-        if any(k not in chunk for k in _CHUNK_KEYS) or chunk["phi_min"].shape != (size,):
+        if any(k not in chunk for k in _CHUNK_KEYS) or any(chunk[k].shape[:1] != (size,) for k in _CHUNK_KEYS):
             raise StoreError(
                 f"{store.folder(key)}/chunk-{i:05d}.npz: not a chunk of this grid "
                 f"(expected {size} cells with {', '.join(_CHUNK_KEYS)})",
+                hint="delete the file; the run recomputes that chunk",
+            )
+        lo, hi = chunk["phi_min"], chunk["phi_max"]
+        if not (np.issubdtype(lo.dtype, np.floating) and np.isfinite(lo).all() and np.isfinite(hi).all()) or np.any(
+            lo > hi
+        ):
+            raise StoreError(
+                f"{store.folder(key)}/chunk-{i:05d}.npz: control bounds that are not finite or have phi_min > phi_max",
                 hint="delete the file; the run recomputes that chunk",
             )
     todo = [(i, sl) for i, sl in spans if i not in done]
@@ -521,7 +529,12 @@ def run(
     from verigan.reach.cells import ControlTable, Grid, Partition
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file; the output is a folder (report.html, summary.json, store/)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{out}: cannot create the output folder ({e.strerror})") from None
     store = Store(out / "store")
     timings = {}
     start = time.perf_counter()

@@ -15,6 +15,7 @@ import json
 import os
 import re
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -112,9 +113,16 @@ class Store:
             if m is None:
                 continue
             try:
-                with open(path, "rb") as f, np.load(f, allow_pickle=False) as data:
-                    out[int(m.group(1))] = {k: data[k] for k in data.files}
-            except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+                with open(path, "rb") as f:
+                    data = np.load(f, allow_pickle=False)
+                    if not isinstance(data, np.lib.npyio.NpzFile):
+                        raise ValueError("a single .npy array, not an .npz archive")
+                    with data:
+                        arrays = {k: data[k] for k in data.files}
+                if not all(isinstance(a, np.ndarray) for a in arrays.values()):
+                    raise ValueError("a member that is not .npy data")
+                out[int(m.group(1))] = arrays
+            except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as e:
                 raise StoreError(
                     f"{path}: unreadable store chunk ({e})",
                     hint="delete the file; the run recomputes that chunk",
