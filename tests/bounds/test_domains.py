@@ -341,3 +341,31 @@ def test_zonotope_without_the_interval_pass_is_sound_and_reports_no_interval(rng
     )
     l, u = bare.preactivations[1]
     assert np.all(l[:, None, :] <= h.reshape(6, 2000, -1)) and np.all(h.reshape(6, 2000, -1) <= u[:, None, :])
+
+
+def test_dropping_dead_neurons_changes_no_bound(rng, monkeypatch):
+    """The backward passes run on the network without the neurons dead in every box of the batch
+    (`Layers.restrict`): the bound, slopes, scores and linear bound are those of the whole network, and
+    some neurons were indeed dropped (else the test would prove nothing)."""
+    import verigan.bounds.linear as linear
+    from verigan.bounds.base import live_neurons
+    from verigan.bounds.zonotope import propagate_zonotope
+
+    net = random_network(rng, [3, 48, 48, 48, 2])
+    layers = Layers.of(net)
+    centre = rng.uniform(-1, 1, (1, 3))
+    lo = centre + rng.uniform(-0.05, 0, (24, 3))
+    hi = centre + rng.uniform(0, 0.05, (24, 3))
+    c = rng.normal(size=(24, 2))
+    start = rng.uniform(0, 1, (24, 144))
+    zp = propagate_zonotope(layers, lo, hi, np.float32, interval=False)
+    live = live_neurons(zp.preactivations)
+    assert min(i.size for i in live) < 48  # dead in every box: dropped
+    restricted = objective_upper(layers, lo, hi, c, alpha_steps=3, start=start)
+    monkeypatch.setattr(linear, "live_neurons", lambda pre: [np.arange(u.shape[1]) for _, u in pre])
+    whole = objective_upper(layers, lo, hi, c, alpha_steps=3, start=start)
+    for name in ("bound", "gradient", "direction", "attribution", "offset"):
+        np.testing.assert_allclose(getattr(restricted, name), getattr(whole, name), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(restricted.slopes, whole.slopes, atol=1e-5)
+    sampled = (net.evaluate(_samples(rng, lo, hi, 400)) * c[:, None, :]).sum(axis=2).max(axis=1)
+    assert np.all(sampled <= restricted.bound)

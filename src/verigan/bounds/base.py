@@ -76,6 +76,29 @@ class Layers:
     def n_outputs(self) -> int:
         return self.weights[-1].shape[0]
 
+    def restrict(self, live: list[Array]) -> Layers:
+        """The network without the hidden neurons outside ``live`` (one index array per hidden layer).
+
+        On boxes where every dropped neuron is dead (its pre-activation upper bound at most 0, so its output
+        is exactly 0) this network is the same function, with smaller products: on the published network's
+        sub-boxes most generator neurons are dead (`live_neurons`).
+        """
+        rows = [*live, np.arange(self.n_outputs)]
+        cols = [np.arange(self.n_inputs), *live]
+        weights = tuple(w[np.ix_(r, c)] for w, r, c in zip(self.weights, rows, cols, strict=True))
+        return Layers(
+            weights,
+            tuple(b[r] for b, r in zip(self.biases, rows, strict=True)),
+            tuple(np.abs(w) for w in weights),
+            tuple(np.ascontiguousarray(w.T) for w in weights),
+        )
+
+
+def live_neurons(preactivations) -> list[Array]:
+    """Per hidden layer, the neurons whose pre-activation upper bound is positive in some box of the batch;
+    the others output exactly 0 on every box (`Layers.restrict` drops them)."""
+    return [np.flatnonzero((u > 0).any(axis=0)) for _, u in preactivations]
+
 
 class Domain(ABC):
     """A sound abstract domain for ReLU networks over batches of input boxes."""

@@ -8,6 +8,9 @@ triangle's upper line ``s (z - l)`` for positive coefficients, an adaptive lower
 over the box. The returned bound is the better of the zonotope's and the backward pass's (never looser than
 DeepZ); both are sound, so is their minimum.
 
+The backward passes of `Enclosure` run on the network without the neurons dead in every box of the batch
+(`Layers.restrict`): on those boxes it is the same function, and its products are several times smaller.
+
 Soundness: relu(z) <= s (z - l) holds on [l, u], where the true z lies, and relu(z) >= a z holds for every z
 when 0 <= a <= 1.
 """
@@ -20,7 +23,7 @@ from functools import cached_property
 import numpy as np
 
 from verigan._typing import Array
-from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, triangle_slope, widen
+from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, live_neurons, triangle_slope, widen
 from verigan.bounds.zonotope import ZonotopePass, input_half_widths, propagate_zonotope
 from verigan.networks.network import Network
 
@@ -365,10 +368,23 @@ class Enclosure:
         g = None
         if gradient:
             g = np.zeros_like(lam)
-            g[kept] = gradient_bound(
-                self.layers.single, [(l[kept], u[kept]) for l, u in self.zonotope.preactivations], c[kept]
-            )
+            live = self._live
+            g[kept] = gradient_bound(live.layers.single, [(l[kept], u[kept]) for l, u in live.preactivations], c[kept])
         return ObjectiveBound(bound, g, lam, attribution, slopes, offset)
+
+    @cached_property
+    def _live(self) -> _Live:
+        """The network without the neurons dead in every box of the batch, for the backward passes."""
+        zp = self.zonotope
+        live = live_neurons(zp.preactivations)
+        starts = np.cumsum([0] + [w.shape[0] for w in self.layers.weights[:-1]])[:-1]
+        return _Live(
+            live,
+            self.layers.restrict(live),
+            [(l[:, i], u[:, i]) for (l, u), i in zip(zp.preactivations, live, strict=True)],
+            np.concatenate([start + i for start, i in zip(starts, live, strict=True)] or [np.zeros(0, dtype=int)]),
+            int(sum(w.shape[0] for w in self.layers.weights[:-1])),
+        )
 
     def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:
         """The sound upper bound of `objective_upper` alone, ``(B,)`` (no gradient bound is computed)."""
@@ -383,10 +399,13 @@ class Enclosure:
         starting from ``start`` when given; attribution is computed only for those boxes too (zero elsewhere:
         branch and bound prunes them, their scores are never read).
         """
-        layers, lower, upper, zp = self.layers, self.lower, self.upper, self.zonotope
+        lower, upper, zp, live = self.lower, self.upper, self.zonotope, self._live
+        layers = live.layers
         c = c[:, None, :]
-        rows = _Rows.of(zp.preactivations, lower, upper, c)
-        shares = zp.input_shares if attribute else None
+        rows = _Rows.of(live.preactivations, lower, upper, c)
+        shares = None
+        if attribute:
+            shares = lambda k, box, neuron: zp.input_shares(k, box, live.neurons[k][neuron])  # noqa: E731
         tune = bool(alpha_steps and rows.relaxations)
         crown, lam, *first = rows.backward(layers, None if tune else shares)
         slopes = None  # what branch and bound hands to sub-boxes; `objective_bound` needs only the bound
@@ -397,7 +416,7 @@ class Enclosure:
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
         if tune and todo.size:
             part = rows if todo.size == c.shape[0] else rows.boxes(todo)
-            tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo])
+            tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo][:, live.flat])
             tuned = part.backward(layers, _subset(shares, todo), tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
             crown[todo[better]], lam[todo[better]] = tuned[0][better], tuned[1][better]
@@ -418,7 +437,22 @@ class Enclosure:
         offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
         bound = widen(bound, bound)[1]
         kept = np.arange(c.shape[0]) if above is None else np.flatnonzero(bound > above)
-        return bound, lam, attribution, slopes, widen(offset, offset)[1], kept
+        every = np.zeros((c.shape[0], live.width))  # a dead neuron's lower slope is 0, as CROWN's adaptive one
+        every[:, live.flat] = slopes
+        return bound, lam, attribution, every, widen(offset, offset)[1], kept
+
+
+@dataclass(frozen=True)
+class _Live:
+    """`Enclosure._live`: the live neurons per hidden layer, the network restricted to them (`Layers.restrict`),
+    their pre-activation bounds, their positions ``flat`` in a row of every hidden neuron (a slope row of
+    width ``width``)."""
+
+    neurons: list
+    layers: Layers
+    preactivations: list
+    flat: Array
+    width: int
 
 
 def _subset(shares, index: Array):

@@ -9,6 +9,11 @@ every box of a batch get none); the rest are error terms. Batched over boxes, th
 box has exactly one per unstable neuron so far (`_Errors`), so small boxes, with few unstable neurons, stay
 cheap whatever else is in their batch.
 
+A neuron dead in every box of the batch (pre-activation upper bound at most 0) outputs exactly 0, and so do
+its column of every generator, its centre and its radii: the next layer's products skip those columns. On the
+published network's sub-boxes 85-95 % of the generator's neurons are dead in a box, and a tenth to four
+fifths of them in every box of a batch.
+
 Generators may be float32 (``dtype``), where matrix products run 2-3x faster; centres, bounds and everything
 else are float64. Rounding is accounted for, not ignored: each box carries an error radius ``ε`` ``(B, n)``
 (float64) such that the true set lies in ``{c + G^T e} + [-ε, ε]`` with ``G`` read as the exact values of its
@@ -183,16 +188,20 @@ def propagate_zonotope(
     preactivations, input_generators = [], []
     last = len(layers.weights) - 1
     for k in range(last + 1):
-        w, b, w_abs = layers.weights[k], layers.biases[k], layers.abs_weights[k]
+        w, b = layers.weights[k], layers.biases[k]
         m = w.shape[0]
+        # only the previous layer's live neurons feed this one: the others are 0 in every box (and in every
+        # generator, error and radius: their slope and offset are 0), so their columns are dropped
+        live = slice(None) if k == 0 else np.flatnonzero(post_u.any(axis=0))
+        wt, wt_single = layers.transposed[k][live], cast.transposed[k][live]
         # the zonotope's centre and the interval pass's centre in one product, their radii in another
         box_mid, box_rad = ([(post_l + post_u) / 2], [(post_u - post_l) / 2]) if interval else ([], [])
-        centres = np.concatenate([centre, *box_mid]) @ w.T + b
-        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, *box_rad]) @ w_abs.T
+        centres = np.concatenate([centre, *box_mid])[:, live] @ wt + b
+        radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, *box_rad])[:, live] @ np.abs(wt)
         centre, error = centres[:batch], radii[:batch]
         bounds = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:]) if interval else None
-        inputs = (inputs.reshape(dims.size * batch, -1) @ cast.weights[k].T).reshape(dims.size, batch, m)
-        errors.rows = errors.rows @ cast.weights[k].T
+        inputs = (inputs.reshape(dims.size * batch, -1)[:, live] @ wt_single).reshape(dims.size, batch, m)
+        errors.rows = errors.rows[:, live] @ wt_single
         if pending is not None:
             mu, neuron, box, counts = pending
             errors.add(cast.transposed[k][neuron] * mu[:, None], box, counts)

@@ -27,7 +27,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
-from verigan.bounds.base import Layers, check_boxes, similar_sizes, widen
+from verigan.bounds.base import Layers, check_boxes, widen
 from verigan.bounds.linear import ALPHA_STEPS, objective_upper
 from verigan.networks.network import Network
 
@@ -196,9 +196,9 @@ def maximize(
         alpha_steps: steps of optimisation of the backward pass's lower slopes per sub-box (α-CROWN; 0 is
             CROWN's adaptive slopes). 5 doubled the bounds converged at the default budget on the published
             network at about the same time per cell.
-        batch_size: sub-boxes bounded per call. Sub-boxes are sorted by size first and a call costs as
-            much as its box with the most unstable neurons, so small calls waste less: 128 measured 1.4x
-            faster than 2048 on the published network (same results).
+        batch_size: sub-boxes bounded per call, grouped by problem: neighbouring problems' sub-boxes share
+            most of their dead neurons, which a call drops from its products (`verigan.bounds.base.Layers.
+            restrict`). 128 measured faster than 64 and than 2048 on the published network (same results).
         max_active: problems in flight at once.
         splits_per_round: sub-boxes each problem bisects per round; ``None`` fills the batch
             (``batch_size // (2 * active problems)``, at least 1). A fixed number makes every problem's
@@ -241,15 +241,17 @@ def maximize(
         """Bounds, scores and slopes of sub-boxes (slope search from ``start``), and concrete values at
         centres and linear-bound corners.
 
-        Boxes are bounded in chunks of similar size: a chunk costs as much as its box with the most
-        unstable neurons.
+        Boxes are bounded in chunks of ``batch_size`` in problem order: the neurons dead in every box of a
+        chunk drop out of its products, and the sub-boxes of neighbouring cells share most dead neurons
+        (5 % faster than chunks of similar size, on a band of the published grid).
         """
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
         direction = np.empty_like(lo)
         offset = np.empty(lo.shape[0])
         found = np.empty((lo.shape[0], slopes.rows.shape[1]), dtype=np.float32)
-        for e in similar_sizes(lo, hi, batch_size, root_width[owner]):
+        order = np.argsort(owner, kind="stable")
+        for e in (order[start : start + batch_size] for start in range(0, order.size, batch_size)):
             above = best[owner[e]] + tol
             ob = objective_upper(
                 layers,
