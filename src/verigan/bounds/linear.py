@@ -197,7 +197,9 @@ def _recursion(layers: Layers, top, mid, rad, active, where, upper_slope, upper_
     line where their coefficient is positive and the lower line of slope ``slopes`` (flat, per layer) where
     it is negative. Returns the bound per row, the coefficients on each hidden layer's outputs, and the
     linear map on ``x``."""
-    constant = top @ layers.biases[-1]
+    # matrix-vector products by einsum, not BLAS: OpenBLAS's gemv on vectors of odd length (a restricted
+    # layer's biases) now and then raises a spurious "invalid value" flag, though its result is right
+    constant = np.einsum("rm,m->r", top, layers.biases[-1])
     lam = top @ layers.weights[-1]
     tape = [None] * len(slopes)
     for k in range(len(slopes) - 1, -1, -1):
@@ -207,7 +209,7 @@ def _recursion(layers: Layers, top, mid, rad, active, where, upper_slope, upper_
         out = lam * active[k]
         out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k])
         lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], top.shape[0]).astype(top.dtype)
-        constant = constant + lifted + out @ layers.biases[k]
+        constant = constant + lifted + np.einsum("rn,n->r", out, layers.biases[k])
         lam = out @ layers.weights[k]
     return constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1), tape, lam
 
