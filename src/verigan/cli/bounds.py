@@ -13,9 +13,9 @@ import numpy as np
 from verigan._errors import InputError, StoreError
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.cli._options import load_network, network_conventions, progress_bar
-from verigan.optimize.bab import BRANCHING
+from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND
 
-BOUNDS_VERSION = 5
+BOUNDS_VERSION = 6
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
@@ -153,7 +153,7 @@ def _show(value) -> str:
 @click.option(
     "--splits-per-round",
     type=int,
-    default=1,
+    default=SPLITS_PER_ROUND,
     show_default=True,
     help="Sub-boxes each bound's search bisects per round (1: best-first).",
 )

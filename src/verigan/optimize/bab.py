@@ -63,6 +63,12 @@ def _forward(layers: Layers, x: Array) -> Array:
     return h
 
 
+SPLITS_PER_ROUND = 4
+"""Sub-boxes each problem bisects per round by default (`maximize`). On a band of 128 published-network cells:
+1.25x faster than pure best-first (1) for 3 % more splits (fewer rounds, and calls whose sub-boxes share more
+dead neurons), converged share 94.9 % against 95.3 %; on the 24 worst bounds of the table the same gaps in
+0.7x the time. 2: 1.12x; 8: no faster than 4, more splits."""
+
 ASCENT_STEPS = 40
 """Steps of `maximize`'s projected gradient ascent for problems that stop short of tol."""
 
@@ -178,7 +184,7 @@ def maximize(
     alpha_steps: int = ALPHA_STEPS,
     batch_size: int = 128,
     max_active: int = 1024,
-    splits_per_round: int | None = 1,
+    splits_per_round: int | None = SPLITS_PER_ROUND,
     on_finish: Callable[[OptimizeResult], None] | None = None,
 ) -> OptimizeResult:
     """Certified maximum of ``c_i . f(x)`` over box ``i``, for every problem ``i`` at once.
@@ -202,8 +208,9 @@ def maximize(
         max_active: problems in flight at once.
         splits_per_round: sub-boxes each problem bisects per round; ``None`` fills the batch
             (``batch_size // (2 * active problems)``, at least 1). A fixed number makes every problem's
-            search independent of which other problems run beside it; 1 (the default) is pure best-first, which
-            measured 1.9x faster than filling the batch on the published network (same converged share).
+            search independent of which other problems run beside it; 1 is pure best-first, which measured
+            1.9x faster than filling the batch on the published network (same converged share), and
+            `SPLITS_PER_ROUND` (the default) faster again.
         on_finish: called with the `OptimizeResult` of each group of problems as they finish.
 
     Returns:

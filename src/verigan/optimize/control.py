@@ -12,7 +12,7 @@ from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.networks.network import Network
-from verigan.optimize.bab import BRANCHING, OptimizeResult, maximize
+from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND, OptimizeResult, maximize
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ def control_bounds(
     alpha_steps: int = ALPHA_STEPS,
     batch_size: int = 128,
     max_active: int = 1024,
-    splits_per_round: int | None = 1,
+    splits_per_round: int | None = SPLITS_PER_ROUND,
     progress: Callable[[IntArray, ControlBounds], None] | None = None,
     workers: int = 1,
     chunk: int = 256,
