@@ -64,10 +64,10 @@ def _forward(layers: Layers, x: Array) -> Array:
 
 
 SPLITS_PER_ROUND = 4
-"""Sub-boxes each problem bisects per round by default (`maximize`). On a band of 128 published-network cells:
-1.25x faster than pure best-first (1) for 3 % more splits (fewer rounds, and calls whose sub-boxes share more
-dead neurons), converged share 94.9 % against 95.3 %; on the 24 worst bounds of the table the same gaps in
-0.7x the time. 2: 1.12x; 8: no faster than 4, more splits."""
+"""Sub-boxes each problem bisects per round by default (`maximize`). On a band of 128 published-network cells
+(paired runs): 1.2x faster than pure best-first (1) for 3 % more splits (fewer rounds, and calls whose
+sub-boxes share more dead neurons), converged share 94.9 % against 95.3 %; on the 24 worst bounds of the
+table the same gaps in 0.7x the time. 2: 1.15x faster than 1; 8: no faster than 4, more splits."""
 
 ASCENT_STEPS = 40
 """Steps of `maximize`'s projected gradient ascent for problems that stop short of tol."""
