@@ -71,3 +71,23 @@ def test_atomic_write_replaces(tmp_path):
     write_bytes_atomic(path, b"two")
     assert path.read_bytes() == b"two"
     assert [p.name for p in tmp_path.iterdir()] == ["x.txt"]
+
+
+def test_a_write_deletes_the_temporaries_of_killed_writers_only(tmp_path):
+    """A kill mid-write leaves ``.<name>.<pid>.tmp``; the next write of that file removes it when the pid is
+    gone, and leaves a live process's (here: this one's parent) and other files' alone."""
+    import os
+    import subprocess
+    import sys
+
+    from verigan.pipeline.store import write_npz_atomic
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = tmp_path / f".b.npz.{int(gone.stdout)}.tmp"
+    live = tmp_path / f".b.npz.{os.getppid()}.tmp"
+    other = tmp_path / f".c.npz.{int(gone.stdout)}.tmp"
+    for f in (dead, live, other):
+        f.write_bytes(b"half")
+    write_npz_atomic(tmp_path / "b.npz", {"a": np.zeros(2)})
+    assert not dead.exists() and live.exists() and other.exists()
+    assert np.load(tmp_path / "b.npz")["a"].shape == (2,)

@@ -4,12 +4,13 @@ A key is the sha256 of everything a result depends on (network weights, cells, s
 with the same inputs finds its finished work and different inputs never mix. Each chunk file holds one group
 of finished results (e.g. 64 cells' control bounds) and is written atomically: a temporary file in the same
 folder, fsync, `os.replace`, then fsync of the folder. A process killed at any moment (SIGKILL) therefore
-leaves only whole chunks and, at worst, a stray ``.*.tmp`` file, which readers ignore. This module is the one
-reader and writer of that layout.
+leaves only whole chunks and, at worst, a stray ``.*.tmp`` file, which readers ignore and the next write of
+the same file deletes. This module is the one reader and writer of that layout.
 """
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
@@ -48,6 +49,7 @@ def _fsync_dir(path: Path) -> None:
 
 
 def _atomic_write(path: Path, write) -> None:
+    _remove_stale_temporaries(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as f:
         write(f)
@@ -55,6 +57,24 @@ def _atomic_write(path: Path, write) -> None:
         os.fsync(f.fileno())
     os.replace(tmp, path)
     _fsync_dir(path.parent)
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Delete the temporary files of earlier writes of ``path`` whose process is gone (killed mid-write)."""
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2 : -len(".tmp")]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
 
 
 def write_npz_atomic(path, arrays: dict[str, np.ndarray]) -> None:
