@@ -105,6 +105,7 @@ def test_bad_options_name_the_option_and_out_folders_are_created(tmp_path, rng, 
         (("--max-splits", "-1"), "--max-splits -1: must be at least 0"),
         (("--batch-size", "1"), "--batch-size 1: must be at least 2"),
         (("--grid", "0", "3"), "--grid 0 3: must be positive"),
+        (("--grid", "100000000", "3"), "--grid 100000000 3: must be positive and at most 4096 a side"),
     ]
     for extra, message in cases:
         assert _run(path, tmp_path / "x.npz", *extra) == 2, extra

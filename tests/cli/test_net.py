@@ -210,6 +210,11 @@ def test_convert_refuses_unknown_format_and_bad_inputs_array(rng, tmp_path, caps
         "n.h5",
         "unknown network format",
     )
+    before = (tmp_path / "n.nnet").read_bytes()
+    _check_error(
+        capsys, ["net", "convert", str(tmp_path / "n.nnet"), str(tmp_path / "." / "n.nnet")], "n.nnet", "is IN itself"
+    )
+    assert (tmp_path / "n.nnet").read_bytes() == before
     np.save(tmp_path / "x.npy", np.zeros((4, 5)))
     _check_error(
         capsys,

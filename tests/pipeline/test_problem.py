@@ -73,6 +73,7 @@ def test_top_level_refusals(tmp_path, extra, message):
     [
         ("[state]\ngrid = [4]", "state.grid: must be a list of 2 integers"),
         ("[state]\ngrid = [0, 4]", "state.grid .* must be positive"),
+        ("[state]\ngrid = [100000000, 4]", "state.grid .* at most 4096 a side"),
         ("[state]\nlower = [1, 0]\nupper = [0, 1]", "state.lower .* must be finite and below"),
         ("[state]\nsize = 3", "unknown key state.size"),
         ("[initial]\nlower = [1, 1]\nupper = [0, 0]", "initial.lower .* exceeds"),

@@ -69,7 +69,7 @@ def _parse_numbers(ctx, param, value):
     except ValueError:
         raise click.BadParameter(f"expected numbers, got {value!r}") from None
     if not numbers:
-        raise click.BadParameter("needs at least one number")
+        raise click.BadParameter("needs one number per network input after it, e.g. --input-scale 1 1 6.37 17.25")
     return numbers
 
 

@@ -14,6 +14,7 @@ from verigan._errors import InputError, StoreError
 from verigan.bounds.linear import ALPHA_STEPS
 from verigan.cli._options import load_network, network_conventions, progress_bar
 from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND
+from verigan.pipeline.problem import MAX_GRID
 
 BOUNDS_VERSION = 6
 
@@ -82,7 +83,7 @@ def _check_options(*, out: Path, **values) -> None:
             raise InputError(f"--{name.replace('_', '-')} {_show(values[name])}: must be finite")
     rules = {
         "latent_bound": (lambda v: v > 0, "must be positive"),
-        "grid": (lambda v: min(v) >= 1, "must be positive"),
+        "grid": (lambda v: 1 <= min(v) and max(v) <= MAX_GRID, f"must be positive and at most {MAX_GRID} a side"),
         "p_range": (lambda v: v[0] < v[1], "must be increasing"),
         "theta_range": (lambda v: v[0] < v[1], "must be increasing"),
         "tol": (lambda v: v > 0, "must be positive"),
@@ -103,7 +104,7 @@ def _check_options(*, out: Path, **values) -> None:
 
 
 def _show(value) -> str:
-    return " ".join(f"{v:g}" for v in np.atleast_1d(value))
+    return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in np.atleast_1d(value))
 
 
 @click.command()

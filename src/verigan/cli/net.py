@@ -118,6 +118,8 @@ def convert(source, target, dtype, nnet_normalization, input_scale):
     """
     if target.suffix.lower() not in FORMATS:
         raise InputError(f"{target}: unknown network format {target.suffix!r} (expected .nnet, .onnx or .pt)")
+    if target.resolve() == source.resolve():
+        raise InputError(f"{target}: is IN itself; give another OUT")
     net = load_network(source, nnet_normalization, input_scale)
     save_network(net, target, dtype)
     click.echo(f"wrote {target}  {' -> '.join(str(s) for s in net.layer_sizes)}")

@@ -82,8 +82,8 @@ def cli(
     settings = pb.check_settings(dataclasses.replace(problem.settings, **changes), source="command line")
     fields = {"settings": settings}
     if grid is not None:
-        if min(grid) < 1:
-            raise InputError(f"--grid {grid[0]} {grid[1]}: must be positive")
+        if min(grid) < 1 or max(grid) > pb.MAX_GRID:
+            raise InputError(f"--grid {grid[0]} {grid[1]}: must be positive and at most {pb.MAX_GRID} a side")
         fields["grid"] = tuple(grid)
     if latent_bound is not None:
         if not 0 < latent_bound < float("inf"):

@@ -61,6 +61,8 @@ from verigan.optimize.bab import BRANCHING
 EMBEDDED = "embedded:"
 TAXI = "taxi"
 PAPER_COEFFS = (-0.74, -0.44)
+MAX_GRID = 4096
+"""Most cells per side of a state grid (4096² cells already take days to bound)."""
 
 
 @dataclass(frozen=True)
@@ -246,8 +248,8 @@ def load_problem(path) -> Problem:
     if not all(math.isfinite(v) for v in lower + upper) or not (lower[0] < upper[0] and lower[1] < upper[1]):
         raise ProblemError(f"{path}: state.lower {lower} must be finite and below state.upper {upper}")
     grid = tuple(c.integers(state, "state.grid", 2, base.grid))
-    if min(grid) < 1:
-        raise ProblemError(f"{path}: state.grid {list(grid)} must be positive")
+    if min(grid) < 1 or max(grid) > MAX_GRID:
+        raise ProblemError(f"{path}: state.grid {list(grid)} must be positive and at most {MAX_GRID} a side")
     safe_lo = c.numbers(failure, "failure.safe_lower", 2, base.safe_lower)
     safe_hi = c.numbers(failure, "failure.safe_upper", 2, base.safe_upper)
     if not all(a < b for a, b in zip(safe_lo, safe_hi, strict=True)):
