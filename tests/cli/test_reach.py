@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests._cli import one_line_error
 from tests.reach._tables import grid, linear_table, write_bounds
 from verigan.cli.main import main
 from verigan.reach import p1, p2
@@ -207,12 +208,7 @@ def test_reach_refine_with_a_stand_in_verifier(tmp_path, monkeypatch, capsys):
 
 
 def _one_line_error(capsys, args, *fragments):
-    assert main(["reach", *args]) == 2, args
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and err.startswith("verigan: error: "), err
-    assert len(err.strip().splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
+    one_line_error(capsys, ["reach", *args], *fragments)
 
 
 def test_reach_refuses_non_finite_options_and_a_region_off_the_grid(tmp_path, bounds, capsys):

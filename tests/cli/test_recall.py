@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tests._cli import one_line_error
 from tests._nets import random_network
 from tests._shared import published, xplane_dir
 from verigan.cli.main import main
@@ -164,12 +165,7 @@ def test_recall_errors(tmp_path, rng, capsys):
 
 
 def _one_line_error(capsys, args, *fragments):
-    assert main(["recall", *args]) == 2, args
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and err.startswith("verigan: error: "), err
-    assert len(err.strip().splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
+    one_line_error(capsys, ["recall", *args], *fragments)
 
 
 def test_recall_refuses_empty_or_out_of_range_data_and_bad_options(tmp_path, rng, capsys):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tests._cli import one_line_error
 from tests._nets import random_network
 from verigan.cli.main import main
 from verigan.networks import save_nnet
@@ -49,12 +50,7 @@ def test_simulate_errors(tmp_path, rng, capsys):
 
 
 def _one_line_error(capsys, args, *fragments):
-    assert main(["simulate", *args]) == 2, args
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and err.startswith("verigan: error: "), err
-    assert len(err.strip().splitlines()) == 1, err
-    for fragment in fragments:
-        assert fragment in err, err
+    one_line_error(capsys, ["simulate", *args], *fragments)
 
 
 def test_simulate_refuses_non_finite_options_starts_off_the_generator_and_unwritable_out(tmp_path, rng, capsys):
