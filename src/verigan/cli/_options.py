@@ -9,6 +9,29 @@ import click
 from verigan._errors import InputError
 
 
+def write_npz(out: Path, arrays: dict) -> None:
+    """``np.savez`` to ``--out`` (its folder created); one error line if it cannot be written."""
+    import numpy as np
+
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(out, **arrays)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
+
+
+def write_npy(path: Path, array, option: str = "--out") -> None:
+    """``np.save`` to exactly ``path`` (np.save would append .npy to another name); one error line if it
+    cannot be written."""
+    import numpy as np
+
+    try:
+        with open(path, "wb") as f:
+            np.save(f, array)
+    except OSError as e:
+        raise InputError(f"{option} {path}: cannot write ({e.strerror})") from None
+
+
 def network_conventions(f):
     """Add ``--nnet-normalization apply|ignore`` and ``--input-scale S1 ... Sn`` to a command."""
     f = click.option(

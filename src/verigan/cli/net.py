@@ -9,7 +9,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import _parse_numbers, load_network, network_conventions
+from verigan.cli._options import _parse_numbers, load_network, network_conventions, write_npy
 
 
 @click.group()
@@ -62,11 +62,7 @@ def eval_(file, inputs, out, dtype, nnet_normalization, input_scale):
     if not np.isfinite(x).all():
         raise InputError(f"{inputs}: contains NaN or infinite values")
     y = net.evaluate(x, dtype=np.dtype(dtype))
-    try:
-        with open(out, "wb") as f:  # exactly this path (np.save would add .npy to another name)
-            np.save(f, y)
-    except OSError as e:
-        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
+    write_npy(out, y)
     click.echo(f"wrote {out} {y.shape}")
 
 

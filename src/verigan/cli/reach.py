@@ -17,7 +17,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError, ProblemError
-from verigan.cli._options import load_network, network_conventions
+from verigan.cli._options import load_network, network_conventions, write_npz
 
 PAPER_COEFFS = (-0.74, -0.44)
 
@@ -241,11 +241,7 @@ def cli(
             )
         )
 
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, **results)
-    except OSError as e:
-        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
+    write_npz(out, results)
     click.echo(f"wrote {out}")
     if figures:
         _figures(out, results)

@@ -17,7 +17,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import load_network, network_conventions
+from verigan.cli._options import load_network, network_conventions, write_npz
 
 EMBEDDED = "embedded:"
 
@@ -212,11 +212,7 @@ def cli(
                 f"{prefix}seconds": timings[key],
             }
         )
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, **arrays)
-    except OSError as e:
-        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
+    write_npz(out, arrays)
     for key, r in results.items():
         gap = r.upper - r.lower
         click.echo(

@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from verigan._errors import InputError
+from verigan.cli._options import write_npy
 
 
 def read_params(path: Path | None):
@@ -82,19 +83,8 @@ def cli(states_path, out, seed, params_path, capture_out):
     params = read_params(params_path)
     with progress_bar(states.shape[0], "rendering") as update:
         images = render.render(states, seed=seed, params=params, progress=update)
-    save_npy(out, images, "--out")
+    write_npy(out, images, "--out")
     click.echo(f"wrote {out} {images.shape}")
     if capture_out is not None:
-        save_npy(capture_out, render.render_capture(states, seed=seed, params=params), "--capture")
+        write_npy(capture_out, render.render_capture(states, seed=seed, params=params), "--capture")
         click.echo(f"wrote {capture_out}")
-
-
-def save_npy(path: Path, array, option: str) -> None:
-    """``np.save`` to exactly ``path`` (np.save would append .npy to another name), one error if it cannot."""
-    import numpy as np
-
-    try:
-        with open(path, "wb") as f:
-            np.save(f, array)
-    except OSError as e:
-        raise InputError(f"{option} {path}: cannot write ({e.strerror})") from None

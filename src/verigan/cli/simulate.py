@@ -15,7 +15,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import load_network, network_conventions
+from verigan.cli._options import load_network, network_conventions, write_npz
 from verigan.cli.recall import load_generator
 
 FIELDS = ("p", "theta", "downtrack", "p_true", "theta_true", "p_hat", "theta_hat", "phi")
@@ -151,11 +151,7 @@ def cli(
     )
     for name, t in runs.items():
         arrays.update({f"{name}_{field}": getattr(t, field) for field in FIELDS})
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, **arrays)
-    except OSError as e:
-        raise InputError(f"--out {out}: cannot write ({e.strerror})") from None
+    write_npz(out, arrays)
     for name, t in runs.items():
         off = int(np.sum(np.any(np.abs(t.p) > 10.0, axis=1)))
         click.echo(
