@@ -9,6 +9,17 @@ import click
 from verigan._errors import InputError
 
 
+def require_finite(**options) -> None:
+    """One error line naming the first option (``latent_bound`` for ``--latent-bound``) whose numbers are not
+    all finite."""
+    import numpy as np
+
+    for name, value in options.items():
+        values = np.atleast_1d(np.asarray(value, dtype=np.float64))
+        if not np.isfinite(values).all():
+            raise InputError(f"--{name.replace('_', '-')} {' '.join(f'{v:g}' for v in values)}: must be finite")
+
+
 def write_npz(out: Path, arrays: dict) -> None:
     """``np.savez`` to ``--out`` (its folder created); one error line if it cannot be written."""
     import numpy as np

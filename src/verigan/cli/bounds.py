@@ -12,7 +12,7 @@ import numpy as np
 
 from verigan._errors import InputError, StoreError
 from verigan.bounds.linear import ALPHA_STEPS
-from verigan.cli._options import load_network, network_conventions, progress_bar
+from verigan.cli._options import load_network, network_conventions, progress_bar, require_finite
 from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND
 from verigan.pipeline.problem import MAX_GRID
 
@@ -78,9 +78,7 @@ def _check_options(*, out: Path, **values) -> None:
     """One line per bad option, before any file is read: finite numbers and ranges that make sense; the
     folder of ``--out`` is created."""
     finite = ("latent_bound", "p_range", "theta_range", "tol", "coeffs", "image_scale", "image_shift")
-    for name in finite:
-        if not np.isfinite(values[name]).all():
-            raise InputError(f"--{name.replace('_', '-')} {_show(values[name])}: must be finite")
+    require_finite(**{name: values[name] for name in finite})
     rules = {
         "latent_bound": (lambda v: v > 0, "must be positive"),
         "grid": (lambda v: 1 <= min(v) and max(v) <= MAX_GRID, f"must be positive and at most {MAX_GRID} a side"),

@@ -17,7 +17,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError, ProblemError
-from verigan.cli._options import load_network, network_conventions, write_npz
+from verigan.cli._options import load_network, network_conventions, require_finite, write_npz
 
 PAPER_COEFFS = (-0.74, -0.44)
 
@@ -148,14 +148,7 @@ def cli(
         raise InputError("--refine needs --network (the full network whose control bounds are refined)")
     if np.isnan([*init_p, *init_theta]).any():
         raise InputError("--init-p and --init-theta must be numbers, not NaN")
-    for name, values in (
-        ("--margin", (margin,)),
-        ("--coeffs", coeffs),
-        ("--latent-bound", (latent_bound,)),
-        ("--tol", (tol,)),
-    ):
-        if not np.isfinite(values).all():
-            raise InputError(f"{name} {' '.join(f'{v:g}' for v in values)}: must be finite")
+    require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound, tol=tol)
     if refine and not (latent_bound > 0 and tol > 0):
         raise InputError(f"--refine needs --latent-bound > 0 and --tol > 0, got {latent_bound} and {tol}")
     bounds = load_bounds(bounds_path)

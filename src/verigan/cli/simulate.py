@@ -15,7 +15,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import load_network, network_conventions, write_npz
+from verigan.cli._options import load_network, network_conventions, require_finite, write_npz
 from verigan.cli.recall import load_generator
 
 FIELDS = ("p", "theta", "downtrack", "p_true", "theta_true", "p_hat", "theta_hat", "phi")
@@ -106,15 +106,7 @@ def cli(
         raise InputError(f"--out {out}: expected a .npz path")
     if out.is_dir():
         raise InputError(f"--out {out}: cannot write (Is a directory)")
-    for name, values in (
-        ("--p-range", p_range),
-        ("--theta0", (theta0,)),
-        ("--downtrack0", (downtrack0,)),
-        ("--duration", (duration,)),
-        ("--latent-bound", (latent_bound,)),
-    ):
-        if not np.isfinite(values).all():
-            raise InputError(f"{name} {' '.join(f'{v:g}' for v in values)}: must be finite")
+    require_finite(p_range=p_range, theta0=theta0, downtrack0=downtrack0, duration=duration, latent_bound=latent_bound)
     ctrl = load_controller(controller, controller_normalization)
     if ctrl.n_inputs != 128 or ctrl.n_outputs != 2:
         raise InputError(f"--controller {controller}: maps {ctrl.n_inputs} -> {ctrl.n_outputs}, expected 128 -> 2")
