@@ -76,6 +76,22 @@ class Layers:
     def n_outputs(self) -> int:
         return self.weights[-1].shape[0]
 
+    @property
+    def hidden_width(self) -> int:
+        """The number of hidden neurons, all layers together (the width of a row of per-neuron values)."""
+        return int(sum(w.shape[0] for w in self.weights[:-1]))
+
+    def positions(self, live: list[Array]) -> Array:
+        """Where the hidden neurons ``live`` (one index array per hidden layer) sit in a row of every hidden
+        neuron (layer by layer)."""
+        starts = np.cumsum([0] + [w.shape[0] for w in self.weights[:-1]])[:-1]
+        return np.concatenate([start + i for start, i in zip(starts, live, strict=True)] or [np.zeros(0, dtype=int)])
+
+    def split(self, row: Array) -> list[Array]:
+        """The per-layer index arrays of the hidden neurons marked in ``row`` ``(hidden_width,)`` (0/1)."""
+        edges = np.cumsum([w.shape[0] for w in self.weights[:-1]])[:-1]
+        return [np.flatnonzero(part) for part in np.split(row, edges)]
+
     def restrict(self, live: list[Array]) -> Layers:
         """The network without the hidden neurons outside ``live`` (one index array per hidden layer).
 

@@ -17,7 +17,7 @@ when 0 <= a <= 1.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -299,7 +299,9 @@ class ObjectiveBound:
     offset`` bounds ``c . f(x)`` on the whole box (CROWN's linear bound, margin included), so it bounds every
     sub-box too. ``gradient`` is zero for boxes whose bound is at most ``above``, and ``attribution`` for boxes
     whose CROWN bound (before the slope search) is (see `objective_upper`): branch and bound prunes those boxes
-    and never reads their scores.
+    and never reads their scores. ``live`` ``(B, sum n_k)`` marks the hidden neurons whose pre-activation upper
+    bound is positive on the box: the others are dead on it and on every sub-box (``candidates`` of
+    `objective_upper`).
     """
 
     bound: Array
@@ -308,6 +310,7 @@ class ObjectiveBound:
     attribution: Array
     slopes: Array
     offset: Array
+    live: Array
 
 
 def objective_upper(
@@ -319,6 +322,7 @@ def objective_upper(
     above=None,
     gradient: bool = True,
     start=None,
+    candidates=None,
 ) -> ObjectiveBound:
     """Sound upper bound of ``c . f(x)`` over each box, and a bound on the objective's input gradient.
 
@@ -333,6 +337,11 @@ def objective_upper(
         gradient: also bound the objective's input gradient (`gradient_bound`; smear and mixed branching use it).
         start: optional ``(B, sum n_k)`` lower slopes in [0, 1] to start the slope search from (α-CROWN's warm
             start: the slopes found for each box's parent, `ObjectiveBound.slopes`).
+        candidates: optional ``(B, sum n_k)`` 0/1: per box, the hidden neurons that may be live on it, e.g.
+            `ObjectiveBound.live` of a box that contains it. The others must be dead on it (pre-activation at
+            most 0 everywhere on the box): every pass then runs on the network without the neurons that are
+            candidates in no box of the batch (`Layers.restrict`), the same function on these boxes. On the
+            published network's sub-boxes this halves the width of the generator's layers.
 
     Returns:
         `ObjectiveBound`: the better of the DeepZ and CROWN bounds, widened by the rounding margin;
@@ -341,8 +350,24 @@ def objective_upper(
         rounding is accounted for) and without the interval pass (on branch and bound's small boxes that cost
         4% more time than the 1% of splits it saved), the backward pass in float64.
     """
+    width = layers.hidden_width
+    if candidates is not None:
+        kept = layers.split(candidates.any(axis=0))
+        flat = layers.positions(kept)
+        layers = layers.restrict(kept)
+        start = None if start is None else start[:, flat]
     zp = propagate_zonotope(layers, lower, upper, np.float32, interval=False)
-    return Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient, start)
+    ob = Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient, start)
+    if candidates is None:
+        return ob
+    return replace(ob, slopes=_scatter(ob.slopes, flat, width), live=_scatter(ob.live, flat, width))
+
+
+def _scatter(values: Array, flat: Array, width: int) -> Array:
+    """Rows ``(B, len(flat))`` of the neurons at ``flat`` as rows of every hidden neuron, zero elsewhere."""
+    out = np.zeros((values.shape[0], width), dtype=values.dtype)
+    out[:, flat] = values
+    return out
 
 
 @dataclass(frozen=True)
@@ -372,20 +397,21 @@ class Enclosure:
             g = np.zeros_like(lam)
             live = self._live
             g[kept] = gradient_bound(live.layers.single, [(l[kept], u[kept]) for l, u in live.preactivations], c[kept])
-        return ObjectiveBound(bound, g, lam, attribution, slopes, offset)
+        live = [u > 0 for _, u in self.zonotope.preactivations]
+        live = np.concatenate(live, axis=1) if live else np.zeros((lam.shape[0], 0), dtype=bool)
+        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, live)
 
     @cached_property
     def _live(self) -> _Live:
         """The network without the neurons dead in every box of the batch, for the backward passes."""
         zp = self.zonotope
         live = live_neurons(zp.preactivations)
-        starts = np.cumsum([0] + [w.shape[0] for w in self.layers.weights[:-1]])[:-1]
         return _Live(
             live,
             self.layers.restrict(live),
             [(l[:, i], u[:, i]) for (l, u), i in zip(zp.preactivations, live, strict=True)],
-            np.concatenate([start + i for start, i in zip(starts, live, strict=True)] or [np.zeros(0, dtype=int)]),
-            int(sum(w.shape[0] for w in self.layers.weights[:-1])),
+            self.layers.positions(live),
+            self.layers.hidden_width,
         )
 
     def objective_bound(self, c: Array, alpha_steps: int = ALPHA_STEPS) -> Array:

@@ -117,7 +117,7 @@ class OptimizeResult:
 @dataclass(frozen=True)
 class _Pool:
     """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner,
-    the `_Slopes` slot of their warm-start slopes, and their linear bound ``linear`` ``(N, n + 1)`` (CROWN's
+    the `_Inheritance` slot of what they hand their children, and their linear bound ``linear`` ``(N, n + 1)`` (CROWN's
     map on ``x`` and offset, `ObjectiveBound`), which also bounds their children."""
 
     lo: Array
@@ -140,33 +140,40 @@ class _Pool:
         return _Pool(*(np.concatenate([getattr(self, f.name), p]) for f, p in zip(fields(self), parts, strict=True)))
 
 
-class _Slopes:
-    """The open sub-boxes' lower slopes (α-CROWN's warm start for their children), one float16 row per slot.
+class _Inheritance:
+    """What the open sub-boxes hand their children, one row per slot: their best lower slopes (α-CROWN's warm
+    start; float16, slopes need no precision: any value in [0, 1] is sound) and their live neurons (packed
+    bits; a neuron dead on a box is dead on its children, which drop it: `objective_upper`'s ``candidates``).
 
     The pool holds slot numbers, so pruning and selecting sub-boxes never copies these rows; freed slots are
-    reused. Slopes need no precision: any value in [0, 1] is sound.
+    reused.
     """
 
     def __init__(self, width: int):
+        self.width = width
         self.rows = np.zeros((0, width), dtype=np.float16)
+        self.live = np.zeros((0, (width + 7) // 8), dtype=np.uint8)
         self.free = np.empty(0, dtype=np.int64)
 
-    def put(self, values: Array) -> IntArray:
-        k = values.shape[0]
+    def put(self, slopes: Array, live: Array) -> IntArray:
+        k = slopes.shape[0]
         if self.free.size < k:
             old = self.rows.shape[0]
             grow = max(k - self.free.size, old)
             self.rows = np.concatenate([self.rows, np.zeros((grow, self.rows.shape[1]), dtype=np.float16)])
+            self.live = np.concatenate([self.live, np.zeros((grow, self.live.shape[1]), dtype=np.uint8)])
             self.free = np.concatenate([np.arange(old, old + grow), self.free])
         slots, self.free = self.free[self.free.size - k :], self.free[: self.free.size - k]
-        self.rows[slots] = values
+        self.rows[slots] = slopes
+        self.live[slots] = np.packbits(live, axis=1)
         return slots
 
-    def take(self, slots: IntArray) -> Array:
-        """The rows of ``slots``, which are freed."""
-        rows = self.rows[slots].astype(np.float32)
+    def take(self, slots: IntArray) -> tuple[Array, Array]:
+        """The slopes and live neurons of ``slots``, which are freed."""
+        slopes = self.rows[slots].astype(np.float32)
+        live = np.unpackbits(self.live[slots], axis=1, count=self.width).astype(bool)
         self.release(slots)
-        return rows
+        return slopes, live
 
     def release(self, slots: IntArray) -> None:
         self.free = np.concatenate([self.free, slots])
@@ -240,13 +247,13 @@ def maximize(
     splits = np.zeros(n_problems, dtype=np.int64)
     done = np.zeros(n_problems, dtype=bool)
     pool = _Pool.empty(n)
-    slopes = _Slopes(sum(w.shape[0] for w in layers.weights[:-1]))
+    inherited_rows = _Inheritance(layers.hidden_width)
     next_problem = 0
     active = np.empty(0, dtype=np.int64)
 
-    def bound_boxes(lo, hi, owner, start=None):
-        """Bounds, scores and slopes of sub-boxes (slope search from ``start``), and concrete values at
-        centres and linear-bound corners.
+    def bound_boxes(lo, hi, owner, start=None, candidates=None):
+        """Bounds, scores, slopes and live neurons of sub-boxes (slope search from ``start``, neurons outside
+        ``candidates`` dead: their parents'), and concrete values at centres and linear-bound corners.
 
         Boxes are bounded in chunks of ``batch_size`` in problem order: the neurons dead in every box of a
         chunk drop out of its products, and the sub-boxes of neighbouring cells share most dead neurons
@@ -256,7 +263,8 @@ def maximize(
         score = np.empty_like(lo)
         direction = np.empty_like(lo)
         offset = np.empty(lo.shape[0])
-        found = np.empty((lo.shape[0], slopes.rows.shape[1]), dtype=np.float32)
+        found = np.empty((lo.shape[0], inherited_rows.width), dtype=np.float32)
+        live = np.empty((lo.shape[0], inherited_rows.width), dtype=bool)
         order = np.argsort(owner, kind="stable")
         for e in (order[start : start + batch_size] for start in range(0, order.size, batch_size)):
             above = best[owner[e]] + tol
@@ -269,14 +277,16 @@ def maximize(
                 above,
                 smear,
                 None if start is None else start[e],
+                None if candidates is None else candidates[e],
             )
             sensitivity = branching_score(branching, ob.attribution, ob.gradient * (hi[e] - lo[e]) if smear else None)
-            ub[e], score[e], direction[e], found[e], offset[e] = (
+            ub[e], score[e], direction[e], found[e], offset[e], live[e] = (
                 ob.bound,
                 sensitivity,
                 ob.direction,
                 ob.slopes,
                 ob.offset,
+                ob.live,
             )
         mid = (lo + hi) / 2
         corner = np.where(direction >= 0, hi, lo)
@@ -289,7 +299,7 @@ def maximize(
         better = values > best[who]
         best[who[better]] = values[better]
         best_x[who[better]] = points[better]
-        return ub, score, found, np.concatenate([direction, offset[:, None]], axis=1)
+        return ub, score, inherited_rows.put(found, live), np.concatenate([direction, offset[:, None]], axis=1)
 
     def ascend(problems):
         """Projected sign-gradient ascent from the best points of ``problems`` (those stopping short of tol),
@@ -313,8 +323,8 @@ def maximize(
         if room > 0 and next_problem < n_problems:
             new = np.arange(next_problem, min(n_problems, next_problem + room))
             next_problem = new[-1] + 1
-            ub, score, found, linear = bound_boxes(lower[new], upper[new], new)
-            pool = pool.extend(lower[new], upper[new], ub, score, new, slopes.put(found), linear)
+            ub, score, slot, linear = bound_boxes(lower[new], upper[new], new)
+            pool = pool.extend(lower[new], upper[new], ub, score, new, slot, linear)
             active = np.concatenate([active, new])
         if active.size == 0:
             break
@@ -323,7 +333,7 @@ def maximize(
         drop = pool.ub <= best[pool.owner] + tol
         if drop.any():
             np.maximum.at(pruned, pool.owner[drop], pool.ub[drop])
-            slopes.release(pool.slot[drop])
+            inherited_rows.release(pool.slot[drop])
             pool = pool.keep(~drop)
 
         # current certified bound and stopping rule, per active problem
@@ -348,7 +358,7 @@ def maximize(
             if on_finish is not None:
                 on_finish(result)
             active = active[~stop]
-            slopes.release(pool.slot[done[pool.owner]])
+            inherited_rows.release(pool.slot[done[pool.owner]])
             pool = pool.keep(~done[pool.owner])
             continue
 
@@ -361,7 +371,8 @@ def maximize(
         allowance = np.minimum(k, max_splits - splits)
         chosen = order[rank < allowance[owner_sorted]]
         lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
-        parent, parent_ub, parent_linear = slopes.take(pool.slot[chosen]), pool.ub[chosen], pool.linear[chosen]
+        (parent, parent_live), parent_ub = inherited_rows.take(pool.slot[chosen]), pool.ub[chosen]
+        parent_linear = pool.linear[chosen]
         keep = np.ones(pool.ub.size, dtype=bool)
         keep[chosen] = False
         pool = pool.keep(keep)
@@ -390,10 +401,10 @@ def maximize(
         np.maximum.at(pruned, child_owner[skip], inherited[skip])
         go = np.flatnonzero(~skip)
         child_lo, child_hi, child_owner, inherited = child_lo[go], child_hi[go], child_owner[go], inherited[go]
-        start = np.concatenate([parent, parent])[go]
-        ub, child_score, found, linear = bound_boxes(child_lo, child_hi, child_owner, start)
+        start, candidates = np.concatenate([parent, parent])[go], np.concatenate([parent_live, parent_live])[go]
+        ub, child_score, slot, linear = bound_boxes(child_lo, child_hi, child_owner, start, candidates)
         ub = np.minimum(ub, inherited)
-        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner, slopes.put(found), linear)
+        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner, slot, linear)
 
     index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
     order = np.argsort(index)
