@@ -89,8 +89,8 @@ class Layers:
 
     def split(self, row: Array) -> list[Array]:
         """The per-layer index arrays of the hidden neurons marked in ``row`` ``(hidden_width,)`` (0/1)."""
-        edges = np.cumsum([w.shape[0] for w in self.weights[:-1]])[:-1]
-        return [np.flatnonzero(part) for part in np.split(row, edges)]
+        edges = np.cumsum([w.shape[0] for w in self.weights[:-1]])
+        return [np.flatnonzero(part) for part in np.split(row, edges)[:-1]]
 
     def restrict(self, live: list[Array]) -> Layers:
         """The network without the hidden neurons outside ``live`` (one index array per hidden layer).

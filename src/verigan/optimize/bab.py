@@ -261,11 +261,12 @@ def maximize(
         """
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
-        direction = np.empty_like(lo)
-        offset = np.empty(lo.shape[0])
+        linear = np.empty((lo.shape[0], n + 1))
         found = np.empty((lo.shape[0], inherited_rows.width), dtype=np.float32)
         live = np.empty((lo.shape[0], inherited_rows.width), dtype=bool)
         order = np.argsort(owner, kind="stable")
+        points = np.empty((2, lo.shape[0], n))
+        screened = np.empty((2, lo.shape[0]), dtype=np.float32)
         for e in (order[start : start + batch_size] for start in range(0, order.size, batch_size)):
             above = best[owner[e]] + tol
             ob = objective_upper(
@@ -280,26 +281,24 @@ def maximize(
                 None if candidates is None else candidates[e],
             )
             sensitivity = branching_score(branching, ob.attribution, ob.gradient * (hi[e] - lo[e]) if smear else None)
-            ub[e], score[e], direction[e], found[e], offset[e], live[e] = (
-                ob.bound,
-                sensitivity,
-                ob.direction,
-                ob.slopes,
-                ob.offset,
-                ob.live,
-            )
-        mid = (lo + hi) / 2
-        corner = np.where(direction >= 0, hi, lo)
-        points = np.concatenate([mid, corner])
+            ub[e], score[e], found[e], live[e] = ob.bound, sensitivity, ob.slopes, ob.live
+            linear[e] = np.concatenate([ob.direction, ob.offset[:, None]], axis=1)
+            # concrete candidates: the centre and the corner that maximises the linear bound, screened in
+            # float32 on the network without the neurons dead on these boxes (the same function there)
+            points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
+            sub = layers.single.restrict(layers.split(ob.live.any(axis=0)))
+            value = _forward(sub, points[:, e].reshape(-1, n)) * np.tile(c[owner[e]], (2, 1))
+            screened[:, e] = value.sum(axis=1).reshape(2, -1)
+        points = points.reshape(-1, n)
         both = np.concatenate([owner, owner])
-        # screened in float32, each problem's best point re-evaluated in float64: the value is attained
-        top = _best_per_owner(both, (_forward(layers.single, points) * c[both]).sum(axis=1))
+        # each problem's best candidate re-evaluated in float64: the value is attained
+        top = _best_per_owner(both, screened.ravel())
         who, points = both[top], points[top]
         values = (fused.evaluate(points) * c[who]).sum(axis=1)
         better = values > best[who]
         best[who[better]] = values[better]
         best_x[who[better]] = points[better]
-        return ub, score, inherited_rows.put(found, live), np.concatenate([direction, offset[:, None]], axis=1)
+        return ub, score, inherited_rows.put(found, live), linear
 
     def ascend(problems):
         """Projected sign-gradient ascent from the best points of ``problems`` (those stopping short of tol),
