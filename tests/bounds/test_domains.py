@@ -369,3 +369,35 @@ def test_dropping_dead_neurons_changes_no_bound(rng, monkeypatch):
     np.testing.assert_allclose(restricted.slopes, whole.slopes, atol=1e-5)
     sampled = (net.evaluate(_samples(rng, lo, hi, 400)) * c[:, None, :]).sum(axis=2).max(axis=1)
     assert np.all(sampled <= restricted.bound)
+
+
+def test_candidates_from_a_containing_box_never_loosen_and_stay_sound(rng):
+    """Sub-boxes of several parents bounded with ``candidates`` = the live neurons of their parents (what
+    branch and bound hands children): never looser than the whole network's bounds
+    (a neuron the parent proves dead may still look unstable to the child's own DeepZ pass), at or above the
+    MILP optimum, the same live neurons or fewer, and scores close to the whole network's; dropping a neuron
+    that is live changes the bounds (else the test would prove nothing)."""
+    net = random_network(rng, [3, 16, 16, 16, 2])
+    layers = Layers.of(net)
+    centre = rng.uniform(-1, 1, (3, 3))
+    parent_lo, parent_hi = centre - 0.15, centre + 0.15
+    parents = objective_upper(layers, parent_lo, parent_hi, np.ones((3, 2)), alpha_steps=0)
+    assert parents.live.shape == (3, 48) and not parents.live.all() and (parents.live != parents.live[0]).any()
+    mine = rng.integers(0, 3, 21)  # each box's parent
+    corner = parent_lo[mine] + rng.uniform(0, 0.2, (21, 3))
+    lo, hi = corner, np.minimum(corner + rng.uniform(0, 0.1, (21, 3)), parent_hi[mine])
+    c = rng.normal(size=(21, 2))
+    start = rng.uniform(0, 1, (21, 48))
+    candidates = parents.live[mine]
+    dropped = objective_upper(layers, lo, hi, c, 3, start=start, candidates=candidates)
+    whole = objective_upper(layers, lo, hi, c, 3, start=start)
+    assert np.all(dropped.bound <= whole.bound + 1e-9 * (1 + np.abs(whole.bound)))
+    for i in range(lo.shape[0]):
+        assert dropped.bound[i] >= milp_maximum(net, lo[i], hi[i], c[i]) - 1e-9
+    assert not np.any(dropped.live & ~candidates) and not np.any(dropped.live & ~whole.live)
+    for name in ("direction", "attribution", "offset"):
+        np.testing.assert_allclose(getattr(dropped, name), getattr(whole, name), rtol=1e-2, atol=1e-3)
+    wrong = candidates.copy()
+    wrong[:, np.flatnonzero(dropped.live.any(axis=0))[-1]] = False
+    misled = objective_upper(layers, lo, hi, c, 3, start=start, candidates=wrong)
+    assert not np.allclose(misled.bound, dropped.bound, rtol=1e-6, atol=1e-9)

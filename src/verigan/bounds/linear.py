@@ -157,15 +157,20 @@ class _Rows:
         else:
             parts = np.split(start, np.cumsum([a.shape[1] for a in active])[:-1], axis=1)
             slopes = [x[w].astype(f32) for x, w in zip(parts, where, strict=True)]
-        first = [np.zeros_like(x) for x in slopes]
-        second = [np.zeros_like(x) for x in slopes]
+        # every layer's slopes in one flat vector (``slopes`` are views into it), so Adam runs once per step
+        edges = np.cumsum([0] + [x.size for x in slopes])
+        flat = np.concatenate(slopes) if slopes else np.zeros(0, dtype=f32)
+        slopes = [flat[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        owner = np.concatenate([w[0] for w in where]) if where else np.zeros(0, dtype=int)
+        g_slope = np.zeros_like(flat)
+        first, second = np.zeros_like(flat), np.zeros_like(flat)
         for step in range(steps + 1):
             bound, tape, lam = _recursion(single, top, mid, rad, active, where, upper_slope, upper_offset, slopes)
             if step == 0:
-                best, best_bound = [x.copy() for x in slopes], bound
+                best, best_bound = flat.copy(), bound
             better = bound < best_bound
             best_bound = np.where(better, bound, best_bound)
-            best = [np.where(better[w[0]], x, b) for x, b, w in zip(slopes, best, where, strict=True)]
+            best = np.where(better[owner], flat, best)
             if step == steps:
                 break
             # reverse: d bound / d slopes, from the input side up (stable neurons have no slope)
@@ -177,12 +182,13 @@ class _Rows:
                 positive = x > 0
                 grad = g_pre * active[k]
                 grad[row, col] = np.where(positive, g * upper_slope[k] + upper_offset[k], g * slopes[k])
-                g_slope = np.where(positive, 0, g * x)
-                first[k] = 0.9 * first[k] + 0.1 * g_slope
-                second[k] = 0.999 * second[k] + 0.001 * g_slope**2
-                m_hat = first[k] / (1 - 0.9 ** (step + 1))
-                v_hat = second[k] / (1 - 0.999 ** (step + 1))
-                slopes[k] = np.clip(slopes[k] - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0)
+                g_slope[edges[k] : edges[k + 1]] = np.where(positive, 0, g * x)
+            first = 0.9 * first + 0.1 * g_slope
+            second = 0.999 * second + 0.001 * g_slope**2
+            m_hat = first / (1 - 0.9 ** (step + 1))
+            v_hat = second / (1 - 0.999 ** (step + 1))
+            np.clip(flat - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0, out=flat)
+        best = [best[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True)]
         found = []
         for r, w, b in zip(self.relaxations, where, best, strict=True):
             dense = r.lower_slope.copy()
@@ -202,15 +208,19 @@ def _recursion(layers: Layers, top, mid, rad, active, where, upper_slope, upper_
     constant = np.einsum("rm,m->r", top, layers.biases[-1])
     lam = top @ layers.weights[-1]
     tape = [None] * len(slopes)
+    rows, lifted = [], []
     for k in range(len(slopes) - 1, -1, -1):
         tape[k] = lam
         row, col = where[k]
         x = lam[row, col]
         out = lam * active[k]
         out[row, col] = np.where(x > 0, x * upper_slope[k], x * slopes[k])
-        lifted = np.bincount(row, np.maximum(x, 0) * upper_offset[k], top.shape[0]).astype(top.dtype)
-        constant = constant + lifted + np.einsum("rn,n->r", out, layers.biases[k])
+        rows.append(row)
+        lifted.append(np.maximum(x, 0) * upper_offset[k])
+        constant = constant + np.einsum("rn,n->r", out, layers.biases[k])
         lam = out @ layers.weights[k]
+    if rows:  # the upper lines' offsets, summed per row once
+        constant = constant + np.bincount(np.concatenate(rows), np.concatenate(lifted), top.shape[0]).astype(top.dtype)
     return constant + (lam * mid).sum(axis=1) + (np.abs(lam) * rad).sum(axis=1), tape, lam
 
 
