@@ -351,7 +351,9 @@ def objective_upper(
             `ObjectiveBound.live` of a box that contains it. The others must be dead on it (pre-activation at
             most 0 everywhere on the box): every pass then runs on the network without the neurons that are
             candidates in no box of the batch (`Layers.restrict`), the same function on these boxes. On the
-            published network's sub-boxes this halves the width of the generator's layers.
+            published network's sub-boxes this halves the width of the generator's layers, and the bounds
+            are never looser (sometimes tighter: a box's own DeepZ pass may fail to prove dead a neuron its
+            parent's did).
 
     Returns:
         `ObjectiveBound`: the better of the DeepZ and CROWN bounds, widened by the rounding margin;

@@ -16,7 +16,7 @@ from verigan.cli._options import load_network, network_conventions, progress_bar
 from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND
 from verigan.pipeline.problem import MAX_GRID
 
-BOUNDS_VERSION = 6
+BOUNDS_VERSION = 7
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:

@@ -31,7 +31,7 @@ from verigan.pipeline.store import Store, key_of, write_bytes_atomic, write_npz_
 Progress = Callable[[str, int, int], None]
 """``progress(stage, done, total)``: stage is "bounds", "recall" or "simulate"."""
 
-STORE_VERSION = 6
+STORE_VERSION = 7
 SIM_STARTS_P = (-8.0, -4.0, 0.0, 4.0, 8.0)
 """Closed-loop simulation starts, crosstrack error (m), heading 0°."""
 SIM_DURATION = 20.0
