@@ -287,8 +287,12 @@ def maximize(
             # float32 on the network without the neurons dead on these boxes (the same function there)
             points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
             sub = layers.single.restrict(layers.split(ob.live.any(axis=0)))
-            value = _forward(sub, points[:, e].reshape(-1, n)) * np.tile(c[owner[e]], (2, 1))
-            screened[:, e] = value.sum(axis=1).reshape(2, -1)
+            # OpenBLAS's float32 products on some shapes of these restricted layers now and then raise a
+            # spurious "invalid value" flag (about once in a full table): it is ignored, and a value that is
+            # not finite loses the screening (the chosen point is evaluated again in float64 anyway)
+            with np.errstate(invalid="ignore"):
+                value = (_forward(sub, points[:, e].reshape(-1, n)) * np.tile(c[owner[e]], (2, 1))).sum(axis=1)
+            screened[:, e] = np.where(np.isfinite(value), value, -np.inf).reshape(2, -1)
         points = points.reshape(-1, n)
         both = np.concatenate([owner, owner])
         # each problem's best candidate re-evaluated in float64: the value is attained

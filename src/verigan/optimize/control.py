@@ -75,9 +75,9 @@ def control_bounds(
         workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits),
             working on ``chunk`` cells at a time (fewer if that leaves a worker idle). With a fixed
             ``splits_per_round`` a cell's search does not depend on what runs beside it, so the results are
-            those of one process to float rounding: a batch drops the neurons dead in all its sub-boxes, so
-            its composition changes the products' summation, which the float32 slope search can carry to
-            ~1e-5 in a bound (measured on the published network; sound either way).
+            those of one process up to ~1e-5 in a bound (measured on the published network; sound either
+            way): a batch drops the neurons dead on all its sub-boxes and their parents, so its composition
+            changes the products' summation and which neurons a sub-box's DeepZ pass sees.
 
     Returns:
         `ControlBounds` for every cell.
