@@ -117,8 +117,8 @@ class OptimizeResult:
 @dataclass(frozen=True)
 class _Pool:
     """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner,
-    the `_Inheritance` slot of what they hand their children, and their linear bound ``linear`` ``(N, n + 1)`` (CROWN's
-    map on ``x`` and offset, `ObjectiveBound`), which also bounds their children."""
+    the `_Inheritance` slot of what they hand their children, and their linear bound ``linear`` ``(N, n + 1)``
+    (CROWN's map on ``x`` and offset, `ObjectiveBound`), which also bounds their children."""
 
     lo: Array
     hi: Array
