@@ -223,6 +223,17 @@ def test_inputs_of_zero_width_carry_no_generator_and_change_nothing(rng):
     np.testing.assert_allclose(fixed.upper, wide.upper, atol=1e-9)
 
 
+@pytest.mark.parametrize("domain", DOMAINS, ids=["interval", "zonotope", "linear"])
+def test_point_boxes_give_the_network_value(rng, domain):
+    """Boxes of zero width in every input (no input generator at all) bound the network's value there."""
+    net = random_network(rng, [3, 16, 16, 2])
+    x = rng.uniform(-1, 1, (5, 3))
+    out = output_bounds(net, x, x, domain)
+    y = net.evaluate(x)
+    assert np.all(out.lower <= y) and np.all(y <= out.upper)
+    np.testing.assert_allclose(out.upper - out.lower, 0, atol=1e-6)
+
+
 def _float32_pass(net, lo, hi, interval=True):
     from verigan.bounds.zonotope import propagate_zonotope
 

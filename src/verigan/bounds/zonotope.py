@@ -200,7 +200,7 @@ def propagate_zonotope(
         radii = np.concatenate([error + _gamma(w.shape[1], unit) * radius, *box_rad])[:, live] @ np.abs(wt)
         centre, error = centres[:batch], radii[:batch]
         bounds = (centres[batch:] - radii[batch:], centres[batch:] + radii[batch:]) if interval else None
-        inputs = (inputs.reshape(dims.size * batch, -1)[:, live] @ wt_single).reshape(dims.size, batch, m)
+        inputs = (inputs.reshape(dims.size * batch, inputs.shape[-1])[:, live] @ wt_single).reshape(dims.size, batch, m)
         errors.rows = errors.rows[:, live] @ wt_single
         if pending is not None:
             mu, neuron, box, counts = pending
