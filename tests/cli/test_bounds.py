@@ -121,10 +121,10 @@ def test_bad_options_name_the_option_and_out_folders_are_created(tmp_path, rng, 
 def test_workers_give_the_results_of_one_process(tmp_path, rng):
     path = _net(tmp_path, rng)
     one, two = tmp_path / "one.npz", tmp_path / "two.npz"
-    assert _run(path, one) == 0
+    assert _run(path, one, "--chunk", "5") == 0
     assert _run(path, two, "--workers", "2", "--chunk", "5") == 0
     with np.load(one) as a, np.load(two) as b:
         assert str(a["settings"]) == str(b["settings"])  # the worker count is not a setting: results agree
         for key in ("phi_min", "phi_max", "gap_min", "gap_max", "n_splits_min", "n_splits_max"):
-            np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-9, err_msg=key)
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)  # the same chunks: bit for bit
         assert np.isfinite(b["phi_min"]).all()

@@ -163,7 +163,13 @@ def _show(value) -> str:
     show_default=True,
     help="Processes, each with one BLAS thread, working on chunks of --chunk cells.",
 )
-@click.option("--chunk", type=click.IntRange(min=1), default=256, show_default=True, help="Cells per job (--workers).")
+@click.option(
+    "--chunk",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Cells per independent search, the same for any --workers [default: an eighth of the selected cells, "
+    "at most 256].",
+)
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="bounds.npz")
 def cli(
     network,
@@ -267,6 +273,8 @@ def cli(
     wanted = np.zeros(shape, dtype=bool)
     wanted[sp, st] = True
     todo = np.argwhere(wanted & ~np.isfinite(state["phi_min"]))
+    if chunk is None:  # from the selection, not the cells left: a resumed run keeps the chunk size
+        chunk = max(1, min(256, -(-int(wanted.sum()) // 8)))
     skipped = int(wanted.sum()) - len(todo)
 
     def save():

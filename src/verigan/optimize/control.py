@@ -72,12 +72,12 @@ def control_bounds(
         tol, max_splits, branching, alpha_steps, batch_size, max_active, splits_per_round: as in `maximize`,
             per bound.
         progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
-        workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits),
-            working on ``chunk`` cells at a time (fewer if that leaves a worker idle). With a fixed
-            ``splits_per_round`` a cell's search does not depend on what runs beside it, so the results are
-            those of one process up to ~1e-5 in a bound (measured on the published network; sound either
-            way): a batch drops the neurons dead on all its sub-boxes and their parents, so its composition
-            changes the products' summation and which neurons a sub-box's DeepZ pass sees.
+        workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits).
+        chunk: cells per independent search: the cells are taken in consecutive chunks of ``chunk``, one
+            after the other or in ``workers`` processes, so the results do not depend on ``workers``. They do
+            depend on how cells are grouped, by up to ~1e-5 in a bound (measured on the published network;
+            sound either way): a batch drops the neurons dead on all its sub-boxes and their parents, so its
+            composition changes the products' summation and which neurons a sub-box's DeepZ pass sees.
 
     Returns:
         `ControlBounds` for every cell.
@@ -96,9 +96,11 @@ def control_bounds(
         max_active=max_active,
         splits_per_round=splits_per_round,
     )
-    if workers > 1:
+    if chunk < 1:
+        raise InputError(f"chunk must be >= 1, got {chunk}")
+    if workers > 1 or len(state_lower) > chunk:
         engine = dict(search, latent_bound=latent_bound)
-        return _in_processes(network, state_lower, state_upper, engine, workers, chunk, progress)
+        return _in_chunks(network, state_lower, state_upper, engine, workers, chunk, progress)
     lo, hi = cell_boxes(state_lower, state_upper, latent_bound)
     n_cells = lo.shape[0]
     # problems 2i: minimise (maximise -φ), 2i + 1: maximise φ, so a cell's two bounds run side by side
@@ -155,21 +157,27 @@ def _chunk_job(args) -> ControlBounds:
     return control_bounds(network, lower, upper, **engine)
 
 
-def _in_processes(network, state_lower, state_upper, engine, workers, chunk, progress) -> ControlBounds:
-    """`control_bounds` on chunks of cells in ``workers`` spawned processes, assembled in order."""
-    if chunk < 1:
-        raise InputError(f"chunk must be >= 1, got {chunk}")
+def _in_chunks(network, state_lower, state_upper, engine, workers, chunk, progress) -> ControlBounds:
+    """`control_bounds` on consecutive chunks of ``chunk`` cells, one independent call each (in ``workers``
+    spawned processes, or here one after the other with progress cell by cell), assembled in order. The
+    chunks do not depend on ``workers``, so neither do the results."""
     state_lower, state_upper = np.asarray(state_lower, dtype=np.float64), np.asarray(state_upper, dtype=np.float64)
     cell_boxes(state_lower, state_upper, engine["latent_bound"])  # validate here, not in a worker
     n = state_lower.shape[0]
-    chunk = min(chunk, -(-n // workers))  # every worker gets work
     spans = [np.arange(a, min(a + chunk, n)) for a in range(0, n, chunk)]
     parts: dict[int, ControlBounds] = {}
-    jobs = [(network, state_lower[sp], state_upper[sp], engine) for sp in spans]
-    for k, part in in_processes(_chunk_job, jobs, workers):
-        parts[k] = part
-        if progress is not None:
-            progress(spans[k], part)
+    if workers == 1:
+        for k, sp in enumerate(spans):
+            report = None if progress is None else (lambda cells, part, sp=sp: progress(sp[cells], part))
+            parts[k] = control_bounds(
+                network, state_lower[sp], state_upper[sp], chunk=sp.size, progress=report, **engine
+            )
+    else:
+        jobs = [(network, state_lower[sp], state_upper[sp], dict(engine, chunk=sp.size)) for sp in spans]
+        for k, part in in_processes(_chunk_job, jobs, workers):
+            parts[k] = part
+            if progress is not None:
+                progress(spans[k], part)
     ordered = [parts[k] for k in range(len(spans))]
     return ControlBounds(
         *(np.concatenate([getattr(p, f) for p in ordered]) for f in ControlBounds.__dataclass_fields__)

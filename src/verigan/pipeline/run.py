@@ -197,6 +197,7 @@ def chunk_bounds(control: Network, lower, upper, settings: Settings, latent_boun
         alpha_steps=settings.alpha_steps,
         batch_size=settings.batch_size,
         progress=progress,
+        chunk=max(1, len(lower)),  # the stored chunk is one search, whatever its size
     )
     return {
         "phi_min": r.phi_min,
