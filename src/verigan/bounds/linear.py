@@ -311,7 +311,9 @@ class ObjectiveBound:
     whose CROWN bound (before the slope search) is (see `objective_upper`): branch and bound prunes those boxes
     and never reads their scores. ``live`` ``(B, sum n_k)`` marks the hidden neurons whose pre-activation upper
     bound is positive on the box: the others are dead on it and on every sub-box (``candidates`` of
-    `objective_upper`).
+    `objective_upper`). ``network`` is the network without the neurons dead on every box of the batch
+    (`Layers.restrict`), the same function on these boxes: branch and bound evaluates points of the boxes on
+    it.
     """
 
     bound: Array
@@ -321,6 +323,7 @@ class ObjectiveBound:
     slopes: Array
     offset: Array
     live: Array
+    network: Layers
 
 
 def objective_upper(
@@ -411,7 +414,7 @@ class Enclosure:
             g[kept] = gradient_bound(live.layers.single, [(l[kept], u[kept]) for l, u in live.preactivations], c[kept])
         live = [u > 0 for _, u in self.zonotope.preactivations]
         live = np.concatenate(live, axis=1) if live else np.zeros((lam.shape[0], 0), dtype=bool)
-        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, live)
+        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, live, self._live.layers)
 
     @cached_property
     def _live(self) -> _Live:
@@ -477,8 +480,7 @@ class Enclosure:
         offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
         bound = widen(bound, bound)[1]
         kept = np.arange(c.shape[0]) if above is None else np.flatnonzero(bound > above)
-        every = np.zeros((c.shape[0], live.width))  # a dead neuron's lower slope is 0, as CROWN's adaptive one
-        every[:, live.flat] = slopes
+        every = _scatter(slopes, live.flat, live.width)  # a dead neuron's lower slope is 0, as CROWN's adaptive one
         return bound, lam, attribution, every, widen(offset, offset)[1], kept
 
 

@@ -286,7 +286,7 @@ def maximize(
             # concrete candidates: the centre and the corner that maximises the linear bound, screened in
             # float32 on the network without the neurons dead on these boxes (the same function there)
             points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
-            sub = layers.single.restrict(layers.split(ob.live.any(axis=0)))
+            sub = ob.network.single
             # OpenBLAS's float32 products on some shapes of these restricted layers now and then raise a
             # spurious "invalid value" flag (about once in a full table): it is ignored, and a value that is
             # not finite loses the screening (the chosen point is evaluated again in float64 anyway)
