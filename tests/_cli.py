@@ -1,4 +1,4 @@
-"""Shared CLI test helper: a refused command prints one error line, no traceback."""
+"""Shared CLI test helpers: a refused command prints one error line, no traceback; `verigan bounds` arguments."""
 
 from verigan.cli.main import main
 
@@ -11,3 +11,23 @@ def one_line_error(capsys, argv, *fragments):
     assert len(err.strip().splitlines()) == 1, err
     for fragment in fragments:
         assert fragment in err, err
+
+
+def bounds_args(network, out, grid, *extra) -> list[str]:
+    """``verigan bounds`` on ``network`` over a ``grid`` (n_p, n_θ) of p in [-2, 2], θ in [-3, 3], into ``out``."""
+    return [
+        "bounds",
+        "--network",
+        str(network),
+        "--grid",
+        *(str(n) for n in grid),
+        "--p-range",
+        "-2",
+        "2",
+        "--theta-range",
+        "-3",
+        "3",
+        "--out",
+        str(out),
+        *extra,
+    ]

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from tests._cli import bounds_args
 from tests._nets import random_network
 from verigan.cli.main import main
 from verigan.networks import save_nnet
@@ -14,27 +15,7 @@ def _net(tmp_path, rng, outputs=2):
 
 
 def _run(path, out, *extra):
-    return main(
-        [
-            "bounds",
-            "--network",
-            str(path),
-            "--grid",
-            "4",
-            "3",
-            "--p-range",
-            "-2",
-            "2",
-            "--theta-range",
-            "-3",
-            "3",
-            "--max-splits",
-            "40",
-            "--out",
-            str(out),
-            *extra,
-        ]
-    )
+    return main(bounds_args(path, out, (4, 3), "--max-splits", "40", *extra))
 
 
 def test_writes_sound_bounds_in_the_documented_layout(tmp_path, rng):

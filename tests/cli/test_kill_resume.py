@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests._cli import bounds_args
 from tests._nets import random_network
 from verigan.networks import save_nnet
 from verigan.reach.cells import load_bounds
@@ -28,33 +29,8 @@ pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="ne
 
 def _cmd(net: Path, out: Path, n_p: int) -> list[str]:
     # tol 1e-12 never converges: every cell spends its whole budget, so cells finish steadily
-    return [
-        sys.executable,
-        "-m",
-        "verigan.cli.main",
-        "bounds",
-        "--network",
-        str(net),
-        "--grid",
-        str(n_p),
-        str(N_THETA),
-        "--p-range",
-        "-2",
-        "2",
-        "--theta-range",
-        "-3",
-        "3",
-        "--max-splits",
-        "60",
-        "--tol",
-        "1e-12",
-        "--workers",
-        "2",
-        "--chunk",
-        "2",
-        "--out",
-        str(out),
-    ]
+    options = ("--max-splits", "60", "--tol", "1e-12", "--workers", "2", "--chunk", "2")
+    return [sys.executable, "-m", "verigan.cli.main", *bounds_args(net, out, (n_p, N_THETA), *options)]
 
 
 def _arrays(out: Path) -> dict[str, np.ndarray]:
