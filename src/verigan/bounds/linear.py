@@ -17,13 +17,22 @@ when 0 <= a <= 1.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from verigan._typing import Array
-from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, live_neurons, triangle_slope, widen
+from verigan.bounds._boxwise import objective_boxes
+from verigan.bounds.base import (
+    Bounds,
+    Domain,
+    Layers,
+    check_boxes,
+    live_neurons,
+    triangle_slope,
+    widen,
+)
 from verigan.bounds.zonotope import ZonotopePass, input_half_widths, propagate_zonotope
 from verigan.networks.network import Network
 
@@ -311,9 +320,9 @@ class ObjectiveBound:
     whose CROWN bound (before the slope search) is (see `objective_upper`): branch and bound prunes those boxes
     and never reads their scores. ``live`` ``(B, sum n_k)`` marks the hidden neurons whose pre-activation upper
     bound is positive on the box: the others are dead on it and on every sub-box (``candidates`` of
-    `objective_upper`). ``network`` is the network without the neurons dead on every box of the batch
-    (`Layers.restrict`), the same function on these boxes: branch and bound evaluates points of the boxes on
-    it.
+    `objective_upper`). ``values`` ``(B, 2)``: ``c . f`` (float64) at each box's centre and at the corner that
+    maximises the linear bound (``upper`` where ``direction >= 0``, else ``lower``): concrete candidates for
+    branch and bound.
     """
 
     bound: Array
@@ -323,7 +332,7 @@ class ObjectiveBound:
     slopes: Array
     offset: Array
     live: Array
-    network: Layers
+    values: Array
 
 
 def objective_upper(
@@ -352,30 +361,33 @@ def objective_upper(
             start: the slopes found for each box's parent, `ObjectiveBound.slopes`).
         candidates: optional ``(B, sum n_k)`` 0/1: per box, the hidden neurons that may be live on it, e.g.
             `ObjectiveBound.live` of a box that contains it. The others must be dead on it (pre-activation at
-            most 0 everywhere on the box): every pass then runs on the network without the neurons that are
-            candidates in no box of the batch (`Layers.restrict`), the same function on these boxes. On the
-            published network's sub-boxes this halves the width of the generator's layers, and the bounds
-            are never looser (sometimes tighter: a box's own DeepZ pass may fail to prove dead a neuron its
-            parent's did).
+            most 0 everywhere on the box): every pass on that box then skips them. The bounds are never
+            looser (sometimes tighter: a box's own DeepZ pass may fail to prove dead a neuron its parent's did).
 
     Returns:
         `ObjectiveBound`: the better of the DeepZ and CROWN bounds, widened by the rounding margin;
         ``gradient * width`` is ReluVal's smear and ``attribution`` the relaxation error per input, the two
-        sensitivities branch and bound can branch on. The DeepZ pass runs with float32 generators (sound: its
-        rounding is accounted for) and without the interval pass (on branch and bound's small boxes that cost
-        4% more time than the 1% of splits it saved), the backward pass in float64.
+        sensitivities branch and bound can branch on.
+
+    The boxes run one by one in a compiled kernel (`verigan.bounds._boxwise`), each on its own live neurons:
+    DeepZ with float32 generators (sound: its rounding is accounted for) and without the interval pass, then
+    CROWN's backward pass and the slope search as `Enclosure.objective_upper` (the numpy reference: the same
+    bounds up to the float32 search's summation order).
     """
-    width = layers.hidden_width
-    if candidates is not None:
-        kept = layers.split(candidates.any(axis=0))
-        flat = layers.positions(kept)
-        layers = layers.restrict(kept)
-        start = None if start is None else start[:, flat]
-    zp = propagate_zonotope(layers, lower, upper, np.float32, interval=False)
-    ob = Enclosure(layers, lower, upper, zp).objective_upper(c, alpha_steps, above, gradient, start)
-    if candidates is None:
-        return ob
-    return replace(ob, slopes=_scatter(ob.slopes, flat, width), live=_scatter(ob.live, flat, width))
+    crown, zono, lam, attribution, slopes, live, g, values = objective_boxes(
+        layers, lower, upper, c, alpha_steps, ALPHA_RATE, above, gradient, start, candidates
+    )
+    bound = widen(np.minimum(crown, zono), np.minimum(crown, zono))[1]
+    offset = crown - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
+    return ObjectiveBound(bound, g, lam, attribution, slopes, widen(offset, offset)[1], live, values)
+
+
+def _evaluate(layers: Layers, x: Array, c: Array) -> Array:
+    """``c . f(x)`` at points ``x`` ``(B, n)``, objectives ``c`` ``(B, m)``, float64."""
+    h = x
+    for k in range(len(layers.weights) - 1):
+        h = np.maximum(h @ layers.transposed[k] + layers.biases[k], 0)
+    return ((h @ layers.transposed[-1] + layers.biases[-1]) * c).sum(axis=1)
 
 
 def _scatter(values: Array, flat: Array, width: int) -> Array:
@@ -414,7 +426,9 @@ class Enclosure:
             g[kept] = gradient_bound(live.layers.single, [(l[kept], u[kept]) for l, u in live.preactivations], c[kept])
         live = [u > 0 for _, u in self.zonotope.preactivations]
         live = np.concatenate(live, axis=1) if live else np.zeros((lam.shape[0], 0), dtype=bool)
-        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, live, self._live.layers)
+        corner = np.where(lam >= 0, self.upper, self.lower)
+        values = np.stack([_evaluate(self.layers, x, c) for x in ((self.lower + self.upper) / 2, corner)], axis=1)
+        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, live, values)
 
     @cached_property
     def _live(self) -> _Live:

@@ -53,16 +53,6 @@ def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array
     return attribution
 
 
-def _forward(layers: Layers, x: Array) -> Array:
-    """The network on inputs ``x`` (inside its domain), in the type of ``layers``."""
-    h = x.astype(layers.weights[0].dtype)
-    for k in range(len(layers.weights)):
-        h = h @ layers.transposed[k] + layers.biases[k]
-        if k < len(layers.weights) - 1:
-            h = np.maximum(h, 0, out=h)
-    return h
-
-
 SPLITS_PER_ROUND = 4
 """Sub-boxes each problem bisects per round by default (`maximize`). On a band of 128 published-network cells
 (paired runs): 1.2x faster than pure best-first (1) for 3 % more splits (fewer rounds, and calls whose
@@ -266,7 +256,7 @@ def maximize(
         live = np.empty((lo.shape[0], inherited_rows.width), dtype=bool)
         order = np.argsort(owner, kind="stable")
         points = np.empty((2, lo.shape[0], n))
-        screened = np.empty((2, lo.shape[0]), dtype=np.float32)
+        screened = np.empty((2, lo.shape[0]))
         for e in (order[start : start + batch_size] for start in range(0, order.size, batch_size)):
             above = best[owner[e]] + tol
             ob = objective_upper(
@@ -283,16 +273,10 @@ def maximize(
             sensitivity = branching_score(branching, ob.attribution, ob.gradient * (hi[e] - lo[e]) if smear else None)
             ub[e], score[e], found[e], live[e] = ob.bound, sensitivity, ob.slopes, ob.live
             linear[e] = np.concatenate([ob.direction, ob.offset[:, None]], axis=1)
-            # concrete candidates: the centre and the corner that maximises the linear bound, screened in
-            # float32 on the network without the neurons dead on these boxes (the same function there)
+            # concrete candidates: the centre and the corner that maximises the linear bound (their values
+            # from the bound call, on each box's live neurons: the same function there)
             points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
-            sub = ob.network.single
-            # OpenBLAS's float32 products on some shapes of these restricted layers now and then raise a
-            # spurious "invalid value" flag (about once in a full table): it is ignored, and a value that is
-            # not finite loses the screening (the chosen point is evaluated again in float64 anyway)
-            with np.errstate(invalid="ignore"):
-                value = (_forward(sub, points[:, e].reshape(-1, n)) * np.tile(c[owner[e]], (2, 1))).sum(axis=1)
-            screened[:, e] = np.where(np.isfinite(value), value, -np.inf).reshape(2, -1)
+            screened[:, e] = ob.values.T
         points = points.reshape(-1, n)
         both = np.concatenate([owner, owner])
         # each problem's best candidate re-evaluated in float64: the value is attained
