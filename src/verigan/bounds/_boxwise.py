@@ -51,7 +51,7 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
 
     The generators are local arrays, one per layer (sized to the box's rows and candidates): the compiler
     then knows they alias nothing, and vectorises the products."""
-    cand, cs, in_pos, ins, w32, w64, ws, pre_l, pre_u, in_gen, centre, error, radius, upper, scratch = buf
+    cand, cs, in_pos, ins, w64, ws, pre_l, pre_u, in_gen, centre, error, radius, upper, scratch = buf
     n = mid.shape[1]
     d = dims.size
     n_layers = len(wt64)
@@ -60,9 +60,16 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
         centre[j] = mid[b, j]
         error[j] = 0.0
         radius[j] = half[b, j]
+    # the generators before the last ReLU (its slopes ``lam_prev`` scale their columns as they are read)
     g_in = np.zeros((d, n), dtype=np.float32)
     for r in range(d):
         g_in[r, dims[r]] = np.float32(half[b, dims[r]])
+    lam_prev = np.ones(max(n, len(upper)), dtype=np.float32)
+    # the error rows the last ReLU added have one entry each (``fresh_mu`` at ``fresh_pos``): kept apart from
+    # the dense rows ``g_in``, so the product scales one weight row for each instead of a full row product
+    n_fresh = 0
+    fresh_pos, fresh_mu = np.empty(0, dtype=np.int64), np.empty(0, dtype=np.float32)
+    inv = np.empty(max(n, len(upper)), dtype=np.int64)
     c_new, e_new, total = scratch[0], scratch[1], scratch[2]
     count, at, n_in, m = 0, 0, 0, n
     for k in range(n_layers):
@@ -78,6 +85,7 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
             for jj in range(m):
                 if upper[jj] > 0:
                     in_pos[n_in] = jj
+                    inv[jj] = n_in - ins[k]
                     n_in += 1
         n_live = n_in - ins[k]
         cs[k] = count
@@ -94,7 +102,6 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
                 v = w_t[gi, cand[cs[k] + jj]]
                 w64[at + i * m + jj] = v
                 w_local[i, jj] = np.float32(v)
-                w32[at + i * m + jj] = w_local[i, jj]
         at += n_live * m
         gamma = _gamma(n_live, unit)
         for jj in range(m):
@@ -107,13 +114,22 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
             for jj in range(m):
                 c_new[jj] += w64[row + jj] * ci
                 e_new[jj] += abs(w64[row + jj]) * ei
-        g_out = np.zeros((rows, m), dtype=np.float32)
-        for r in range(rows):
+        # the dense rows' product by BLAS (any summation order is covered by γ), the fresh rows' one term each
+        dense = rows - n_fresh
+        a_local = np.empty((dense, n_live), dtype=np.float32)
+        for r in range(dense):
             for i in range(n_live):
-                a = g_in[r, in_pos[ins[k] + i]]
-                if a != 0:
-                    for jj in range(m):
-                        g_out[r, jj] += a * w_local[i, jj]
+                p = in_pos[ins[k] + i]
+                a_local[r, i] = g_in[r, p] * lam_prev[p]
+        g_out = np.empty((rows, m), dtype=np.float32)
+        if dense and n_live and m:
+            g_out[:dense] = np.dot(a_local, w_local)
+        else:
+            g_out[:dense] = 0
+        for f in range(n_fresh):
+            i, v = inv[fresh_pos[f]], fresh_mu[f]
+            for jj in range(m):
+                g_out[dense + f, jj] = v * w_local[i, jj]
         if last:
             out_centre, out_error, out_gen = out
             for jj in range(m):
@@ -142,8 +158,9 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
                 n_unstable += 1
         # DeepZ's ReLU with the slope rounded to float32 (see `verigan.bounds.zonotope._relu`); one new
         # generator row per unstable neuron
-        g_in = np.zeros((rows + n_unstable, m), dtype=np.float32)
-        new_row = rows
+        g_in = g_out
+        fresh_pos, fresh_mu = np.empty(n_unstable, dtype=np.int64), np.empty(n_unstable, dtype=np.float32)
+        n_fresh = 0
         for jj in range(m):
             p = cs[k] + jj
             lo, hi = pre_l[p], pre_u[p]
@@ -156,20 +173,19 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
             lam = np.float64(lam32)
             mu = max(-lam * lo, (1 - lam) * hi) / 2 if unstable else 0.0
             centre[jj] = lam * c_new[jj] + mu
-            for r in range(rows):
-                g_in[r, jj] = g_out[r, jj] * lam32
+            lam_prev[jj] = lam32
             rad = lam * rad + mu
             error[jj] = lam * e_new[jj] + 2 * unit * rad
             radius[jj] = rad * (1 + 2 * unit)
             upper[jj] = hi
             if unstable:
-                g_in[new_row, jj] = np.float32(mu)
-                new_row += 1
-        rows = new_row
+                fresh_pos[n_fresh], fresh_mu[n_fresh] = jj, np.float32(mu)
+                n_fresh += 1
+        rows += n_fresh
     return rows
 
 
-@njit(cache=True, fastmath=_FAST, inline="always")
+@njit(cache=True, fastmath=_FAST)
 def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope, tape, lam_in, cur, nxt):
     """CROWN's recursion on one box, in the type of ``w`` (``kind`` per candidate: 0 dead, 1 active,
     2 unstable; ``s, t`` the upper lines, ``slope`` the lower lines' slopes): the bound. ``tape`` (per
@@ -183,8 +199,9 @@ def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slo
     for jj in range(width):
         cur[jj] = 0
     constant = 0.0
+    bias = biases[last]
     for o in range(m):
-        constant += c[o] * biases[last][cand[cs[last] + o]]
+        constant += c[o] * bias[cand[cs[last] + o]]
     for i in range(ins[last + 1] - ins[last]):
         row = ws[last] + i * m
         acc = 0.0
@@ -193,6 +210,7 @@ def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slo
         cur[in_pos[ins[last] + i]] = acc
     for k in range(last - 1, -1, -1):
         a, m = cs[k], cs[k + 1] - cs[k]
+        bias = biases[k]
         for jj in range(m):
             x = cur[jj]
             tape[a + jj] = x
@@ -208,7 +226,7 @@ def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slo
             else:
                 y = 0.0 * x
             cur[jj] = y
-            constant += y * biases[k][cand[a + jj]]
+            constant += y * bias[cand[a + jj]]
         width_in = n if k == 0 else cs[k] - cs[k - 1]
         for ii in range(width_in):
             nxt[ii] = 0
@@ -227,26 +245,23 @@ def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slo
 
 
 @njit(cache=True, fastmath=_FAST)
-def _search(c, mid, rad, cs, in_pos, ins, w32, ws, biases32, cand, kind, s, t, slope, steps, rate, scratch, best):
-    """Projected Adam on the unstable neurons' lower slopes from ``slope`` (float32, as
-    `_Rows.search_slopes`); the best slopes seen are written to ``best``. Fast-math is harmless here: the
-    result is only a choice of slopes, re-checked in float64 by the caller."""
-    n_layers = len(biases32)
+def _search(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope, steps, rate, scratch, best):
+    """Projected Adam on the unstable neurons' lower slopes from ``slope`` (as `_Rows.search_slopes`, here in
+    float64: compiled, it costs no more than float32); the best slopes seen are written to ``best``. The
+    result is only a choice of slopes, each sound; the caller bounds with them again."""
+    n_layers = len(biases)
     last = n_layers - 1
     size = cs[last]
     n = mid.size
-    first, second = scratch[4], scratch[5]
-    # local arrays: the compiler knows they alias nothing, and vectorises the passes
-    tape, lam_in = np.empty(size, dtype=np.float32), np.empty(n, dtype=np.float32)
-    cur, nxt = np.empty(scratch.shape[1], dtype=np.float32), np.empty(scratch.shape[1], dtype=np.float32)
+    first, second = scratch[0], scratch[1]
+    tape, lam_in = np.empty(size), np.empty(n)
+    cur, nxt = np.empty(scratch.shape[1]), np.empty(scratch.shape[1])
     for p in range(size):
         first[p] = 0
         second[p] = 0
     best_bound = np.inf
     for step in range(steps + 1):
-        bound = _backward(
-            c, mid, rad, cs, in_pos, ins, w32, ws, biases32, cand, kind, s, t, slope, tape, lam_in, cur, nxt
-        )
+        bound = _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope, tape, lam_in, cur, nxt)
         if step == 0 or bound < best_bound:
             best_bound = bound
             best[:size] = slope[:size]
@@ -259,25 +274,26 @@ def _search(c, mid, rad, cs, in_pos, ins, w32, ws, biases32, cand, kind, s, t, s
         c2 = 1 - 0.999 ** (step + 1)
         for k in range(last):
             a, m = cs[k], cs[k + 1] - cs[k]
+            bias = biases[k]
             for jj in range(m):
-                nxt[jj] = biases32[k][cand[a + jj]]
+                nxt[jj] = bias[cand[a + jj]]
             for i in range(ins[k + 1] - ins[k]):
                 v = cur[in_pos[ins[k] + i]]
                 row = ws[k] + i * m
                 for jj in range(m):
-                    nxt[jj] += v * w32[row + jj]
+                    nxt[jj] += v * w[row + jj]
             for jj in range(m):
                 p, g = a + jj, nxt[jj]
                 if kind[p] == 2:
                     x = tape[p]
                     if x > 0:
                         nxt[jj] = g * s[p] + t[p]
-                        gs = np.float32(0.0)
+                        gs = 0.0
                     else:
                         nxt[jj] = g * slope[p]
                         gs = g * x
-                    f = np.float32(0.9) * first[p] + np.float32(0.1) * gs
-                    v = np.float32(0.999) * second[p] + np.float32(0.001) * gs * gs
+                    f = 0.9 * first[p] + 0.1 * gs
+                    v = 0.999 * second[p] + 0.001 * gs * gs
                     first[p], second[p] = f, v
                     y = slope[p] - rate * (f / c1) / (np.sqrt(v / c2) + 1e-12)
                     slope[p] = min(max(y, 0.0), 1.0)
@@ -295,8 +311,9 @@ def _forward(x, cs, in_pos, ins, w, ws, biases, cand, kind, c, h, z):
     value = 0.0
     for k in range(n_layers):
         a, m = cs[k], cs[k + 1] - cs[k]
+        bias = biases[k]
         for jj in range(m):
-            z[jj] = biases[k][cand[a + jj]]
+            z[jj] = bias[cand[a + jj]]
         for i in range(ins[k + 1] - ins[k]):
             v = h[in_pos[ins[k] + i]]
             row = ws[k] + i * m
@@ -325,7 +342,6 @@ def _boxes(
     offsets,
     wt64,
     biases,
-    biases32,
     dims,
     steps,
     rate,
@@ -359,25 +375,23 @@ def _boxes(
     cs = np.zeros(n_layers + 1, dtype=np.int64)
     in_pos = np.zeros(total_cand + n, dtype=np.int64)
     ins = np.zeros(n_layers + 1, dtype=np.int64)
-    w32 = np.empty(cap, dtype=np.float32)
     w64 = np.empty(cap)
     ws = np.zeros(n_layers + 1, dtype=np.int64)
     pre_l, pre_u = np.zeros(total_cand), np.zeros(total_cand)
     in_gen = np.empty((d, total_cand), dtype=np.float32)
     centre, error, radius, upper_prev = np.zeros(widest), np.zeros(widest), np.zeros(widest), np.zeros(widest)
     scratch = np.zeros((3, widest))
-    buf = (cand, cs, in_pos, ins, w32, w64, ws, pre_l, pre_u, in_gen, centre, error, radius, upper_prev, scratch)
+    buf = (cand, cs, in_pos, ins, w64, ws, pre_l, pre_u, in_gen, centre, error, radius, upper_prev, scratch)
     out_centre, out_error = np.zeros(n_out), np.zeros(n_out)
     out_gen = np.empty((d + hidden, n_out), dtype=np.float32)
     kind = np.zeros(total_cand, dtype=np.int64)
     s64, t64, a64, tuned = np.zeros(total_cand), np.zeros(total_cand), np.zeros(total_cand), np.zeros(total_cand)
-    s32, t32 = np.zeros(total_cand, dtype=np.float32), np.zeros(total_cand, dtype=np.float32)
-    init, best = np.zeros(total_cand, dtype=np.float32), np.zeros(total_cand, dtype=np.float32)
+    init, best = np.zeros(total_cand), np.zeros(total_cand)
     tape64, tape_t = np.zeros(total_cand), np.zeros(total_cand)
     lam64, lam_t = np.zeros(n), np.zeros(n)
     span = max(total_cand, widest, n)
     scratch64 = np.zeros((2, span))
-    scratch32 = np.zeros((6, span), dtype=np.float32)
+    scratch_search = np.zeros((2, span))
     point = np.zeros(n)
     mid = (lower + upper) / 2
     rad = (upper - lower) / 2
@@ -449,30 +463,12 @@ def _boxes(
         if todo:
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
-                    s32[p], t32[p] = s64[p], t64[p]
-                    init[p] = start[b, offsets[k] + cand[p]] if use_start and kind[p] == 2 else s32[p]
+                    init[p] = start[b, offsets[k] + cand[p]] if use_start and kind[p] == 2 else s64[p]
             _search(
-                cb.astype(np.float32),
-                mb.astype(np.float32),
-                rb.astype(np.float32),
-                cs,
-                in_pos,
-                ins,
-                w32,
-                ws,
-                biases32,
-                cand,
-                kind,
-                s32,
-                t32,
-                init,
-                steps,
-                rate,
-                scratch32,
-                best,
+                cb, mb, rb, cs, in_pos, ins, w64, ws, biases, cand, kind, s64, t64, init, steps, rate, scratch_search, best
             )
             for p in range(size):
-                v = np.float64(best[p])
+                v = best[p]
                 tuned[p] = v if kind[p] == 2 and 0.0 <= v <= 1.0 else a64[p]
             bound_t = _backward(
                 cb,
@@ -579,15 +575,8 @@ def objective_boxes(
     `objective_upper`'s, or None): ``(crown (B,), zonotope bound (B,), CROWN's map on x (B, n), attribution
     (B, n), slopes (B, hidden) float32, live (B, hidden), gradient bound (B, n) or None, values (B, 2) at the
     centre and the linear bound's corner)``; no margin on the bounds."""
-    batch, width = lower.shape[0], layers.hidden_width
-    flat = None
-    if candidates is None:
-        offsets, wt64, biases, biases32 = layers.packed
-    else:  # the kernel gathers each box's weights: from the candidates' union, which stays in cache
-        flat = np.flatnonzero(candidates.any(axis=0))
-        offsets, wt64, biases, biases32 = _restricted(layers, layers.split(candidates.any(axis=0)))
-        candidates = candidates[:, flat]
-        start = None if start is None else start[:, flat]
+    batch = lower.shape[0]
+    offsets, wt64, biases = layers.packed
     dims = np.flatnonzero((upper > lower).any(axis=0)).astype(np.int64)
     crown, zono, lam, attribution, slopes, live, g, values = _boxes(
         np.ascontiguousarray(lower, dtype=np.float64),
@@ -602,7 +591,6 @@ def objective_boxes(
         offsets,
         wt64,
         biases,
-        biases32,
         dims,
         alpha_steps,
         rate,
@@ -610,24 +598,4 @@ def objective_boxes(
         gradient,
         _UNIT,
     )
-    if flat is not None:
-        slopes, live = _scatter(slopes, flat, width), _scatter(live, flat, width)
     return crown, zono, lam, attribution, slopes, live, (g if gradient else None), values
-
-
-def _restricted(layers: Layers, kept: list) -> tuple:
-    """`Layers.packed` of the network without the hidden neurons outside ``kept`` (one index array per layer)."""
-    rows = [*kept, np.arange(layers.n_outputs)]
-    cols = [np.arange(layers.n_inputs), *kept]
-    offsets = np.cumsum([0, *(k.size for k in kept)]).astype(np.int64)
-    wt64 = tuple(t[np.ix_(c, r)] for t, c, r in zip(layers.transposed, cols, rows, strict=True))
-    biases = tuple(b[r] for b, r in zip(layers.biases, rows, strict=True))
-    biases32 = tuple(b[r] for b, r in zip(layers.single.biases, rows, strict=True))
-    return offsets, wt64, biases, biases32
-
-
-def _scatter(values: Array, flat: Array, width: int) -> Array:
-    """Rows ``(B, len(flat))`` of the neurons at ``flat`` as rows of every hidden neuron, zero elsewhere."""
-    out = np.zeros((values.shape[0], width), dtype=values.dtype)
-    out[:, flat] = values
-    return out

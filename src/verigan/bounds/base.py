@@ -71,14 +71,14 @@ class Layers:
     @cached_property
     def packed(self) -> tuple:
         """What the compiled kernel (`verigan.bounds._boxwise`) takes: each hidden layer's first position in a
-        row of every hidden neuron, then the transposed weights, the biases and the float32 biases as tuples
-        of C-contiguous writable arrays."""
+        row of every hidden neuron, then the transposed weights and the biases as tuples of C-contiguous
+        writable arrays."""
 
         def arrays(xs):
             return tuple(np.require(a, requirements=["C", "W"]) for a in xs)
 
         offsets = np.cumsum([0, *(w.shape[0] for w in self.weights[:-1])]).astype(np.int64)
-        return offsets, arrays(self.transposed), arrays(self.biases), arrays(self.single.biases)
+        return offsets, arrays(self.transposed), arrays(self.biases)
 
     @property
     def n_inputs(self) -> int:
