@@ -465,7 +465,24 @@ def _boxes(
                 for p in range(cs[k], cs[k + 1]):
                     init[p] = start[b, offsets[k] + cand[p]] if use_start and kind[p] == 2 else s64[p]
             _search(
-                cb, mb, rb, cs, in_pos, ins, w64, ws, biases, cand, kind, s64, t64, init, steps, rate, scratch_search, best
+                cb,
+                mb,
+                rb,
+                cs,
+                in_pos,
+                ins,
+                w64,
+                ws,
+                biases,
+                cand,
+                kind,
+                s64,
+                t64,
+                init,
+                steps,
+                rate,
+                scratch_search,
+                best,
             )
             for p in range(size):
                 v = best[p]
