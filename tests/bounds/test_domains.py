@@ -309,7 +309,7 @@ def test_slope_search_from_any_start_is_sound_and_never_looser_than_crown(seed):
     crown = objective_upper(layers, lo, hi, c, alpha_steps=0)
     warm = objective_upper(layers, lo, hi, c, alpha_steps=2, start=start)
     assert np.all(warm.bound <= crown.bound + 1e-12)
-    assert warm.slopes.shape == (4, 24) and np.all((warm.slopes >= 0) & (warm.slopes <= 1))
+    assert warm.slopes.shape == (4, 24) and warm.slopes.dtype == np.uint8  # in 1/255: always in [0, 1]
     for i in range(4):
         assert warm.bound[i] >= milp_maximum(net, lo[i], hi[i], c[i]) - 1e-9
 
@@ -355,7 +355,7 @@ def test_zonotope_without_the_interval_pass_is_sound_and_reports_no_interval(rng
 
 
 def test_dropping_dead_neurons_changes_no_bound(rng, monkeypatch):
-    """The backward passes run on the network without the neurons dead in every box of the batch
+    """The numpy reference's backward passes run on the network without the neurons dead in every box of the batch
     (`Layers.restrict`): the bound, slopes, scores and linear bound are those of the whole network, and
     some neurons were indeed dropped (else the test would prove nothing)."""
     import verigan.bounds.linear as linear
@@ -372,12 +372,13 @@ def test_dropping_dead_neurons_changes_no_bound(rng, monkeypatch):
     zp = propagate_zonotope(layers, lo, hi, np.float32, interval=False)
     live = live_neurons(zp.preactivations)
     assert min(i.size for i in live) < 48  # dead in every box: dropped
-    restricted = objective_upper(layers, lo, hi, c, alpha_steps=3, start=start)
+    start = np.rint(start * 255).astype(np.uint8)
+    restricted = linear.Enclosure(layers, lo, hi, zp).objective_upper(c, 3, start=start)
     monkeypatch.setattr(linear, "live_neurons", lambda pre: [np.arange(u.shape[1]) for _, u in pre])
-    whole = objective_upper(layers, lo, hi, c, alpha_steps=3, start=start)
+    whole = linear.Enclosure(layers, lo, hi, zp).objective_upper(c, 3, start=start)
     for name in ("bound", "gradient", "direction", "attribution", "offset"):
         np.testing.assert_allclose(getattr(restricted, name), getattr(whole, name), rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(restricted.slopes, whole.slopes, atol=1e-5)
+    np.testing.assert_allclose(restricted.slopes, whole.slopes, atol=1)  # in 1/255
     sampled = (net.evaluate(_samples(rng, lo, hi, 400)) * c[:, None, :]).sum(axis=2).max(axis=1)
     assert np.all(sampled <= restricted.bound)
 

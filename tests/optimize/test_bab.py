@@ -112,15 +112,15 @@ def test_inheritance_slots_are_reused_and_hand_back_what_was_put():
     from verigan.optimize.bab import _Inheritance
 
     store = _Inheritance(11)  # live masks of 11 bits: two packed bytes, the last one partial
-    slopes = np.linspace(0, 1, 33).reshape(3, 11)
+    slopes = np.linspace(0, 255, 33).astype(np.uint8).reshape(3, 11)  # slopes in 1/255
     live = np.arange(33).reshape(3, 11) % 3 == 0
     a = store.put(slopes[:2], live[:2])
     b = store.put(slopes[2:], live[2:])
     assert len(set(a) | set(b)) == 3
     got_slopes, got_live = store.take(a[::-1])
-    np.testing.assert_allclose(got_slopes, slopes[1::-1], atol=1e-3)  # float16 rows
+    np.testing.assert_array_equal(got_slopes, slopes[1::-1])
     np.testing.assert_array_equal(got_live, live[1::-1])
-    c = store.put(np.zeros((2, 11)), np.ones((2, 11), dtype=bool))
+    c = store.put(np.zeros((2, 11), dtype=np.uint8), np.ones((2, 11), dtype=bool))
     assert set(c) == set(a) and store.rows.shape[0] <= 4  # freed slots come back before the store grows
     np.testing.assert_array_equal(store.take(b)[1], live[2:])
     np.testing.assert_array_equal(store.take(c)[1], np.ones((2, 11), dtype=bool))

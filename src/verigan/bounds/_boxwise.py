@@ -360,7 +360,7 @@ def _boxes(
     zono_out = np.zeros(batch)
     lam_out = np.zeros((batch, n))
     attribution = np.zeros((batch, n))
-    slopes = np.zeros((batch, hidden), dtype=np.float32)
+    slopes = np.zeros((batch, hidden), dtype=np.uint8)
     live = np.zeros((batch, hidden), dtype=np.bool_)
     gradient = np.zeros((batch, n))
     values = np.zeros((batch, 2))
@@ -463,7 +463,7 @@ def _boxes(
         if todo:
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
-                    init[p] = start[b, offsets[k] + cand[p]] if use_start and kind[p] == 2 else s64[p]
+                    init[p] = start[b, offsets[k] + cand[p]] / 255 if use_start and kind[p] == 2 else s64[p]
             _search(
                 cb,
                 mb,
@@ -509,7 +509,7 @@ def _boxes(
             )
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
-                    slopes[b, offsets[k] + cand[p]] = tuned[p]
+                    slopes[b, offsets[k] + cand[p]] = np.uint8(round(tuned[p] * 255))
             if bound_t < bound:  # float64: never looser than CROWN's adaptive slopes
                 bound = bound_t
                 chosen = tuned
@@ -518,7 +518,7 @@ def _boxes(
         else:
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
-                    slopes[b, offsets[k] + cand[p]] = a64[p]
+                    slopes[b, offsets[k] + cand[p]] = np.uint8(round(a64[p] * 255))
         crown_out[b] = bound
         if todo or not tune:  # attribution: only boxes that can stay open read it
             for p in range(size):
@@ -590,8 +590,9 @@ def objective_boxes(
 ):
     """The kernel on boxes ``(B, n)`` and objectives ``c`` ``(B, m)`` (``above``, ``start``, ``candidates`` as
     `objective_upper`'s, or None): ``(crown (B,), zonotope bound (B,), CROWN's map on x (B, n), attribution
-    (B, n), slopes (B, hidden) float32, live (B, hidden), gradient bound (B, n) or None, values (B, 2) at the
-    centre and the linear bound's corner)``; no margin on the bounds."""
+    (B, n), slopes (B, hidden) uint8 in 1/255, live (B, hidden), gradient bound (B, n) or None, values (B, 2)
+    at the centre and the linear bound's corner)`` (see `verigan.bounds.linear.ObjectiveBound`); no margin on
+    the bounds."""
     batch = lower.shape[0]
     offsets, wt64, biases = layers.packed
     dims = np.flatnonzero((upper > lower).any(axis=0)).astype(np.int64)
@@ -601,7 +602,7 @@ def objective_boxes(
         input_half_widths(lower, upper, np.float32),
         np.ascontiguousarray(c, dtype=np.float64),
         np.full(batch, -np.inf) if above is None else np.ascontiguousarray(above, dtype=np.float64),
-        np.zeros((1, 1), dtype=np.float32) if start is None else np.ascontiguousarray(start, dtype=np.float32),
+        np.zeros((1, 1), dtype=np.uint8) if start is None else np.ascontiguousarray(start, dtype=np.uint8),
         start is not None,
         np.zeros((1, 1), dtype=np.bool_) if candidates is None else np.ascontiguousarray(candidates, dtype=np.bool_),
         candidates is not None,

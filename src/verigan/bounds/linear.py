@@ -314,7 +314,8 @@ class ObjectiveBound:
     is CROWN's linear map on ``x`` (its sign points to the corner that maximises the linear bound);
     ``attribution`` ``(B, n)`` the relaxation error of the bound apportioned to the inputs (see `backward`);
     ``slopes`` ``(B, sum n_k)`` the best lower slopes the search found, per hidden neuron (CROWN's adaptive
-    ones where it did not run): a warm start for sub-boxes (``start`` of `objective_upper`). ``direction . x +
+    ones where it did not run), in 1/255 (uint8: a slope needs no precision, any value in [0, 1] is sound): a
+    warm start for sub-boxes (``start`` of `objective_upper`). ``direction . x +
     offset`` bounds ``c . f(x)`` on the whole box (CROWN's linear bound, margin included), so it bounds every
     sub-box too. ``gradient`` is zero for boxes whose bound is at most ``above``, and ``attribution`` for boxes
     whose CROWN bound (before the slope search) is (see `objective_upper`): branch and bound prunes those boxes
@@ -357,8 +358,9 @@ def objective_upper(
             scores (``gradient``, ``attribution``) only where the bound does (branch and bound passes the value a
             box must beat to stay open; below it, a tighter bound or a score changes nothing).
         gradient: also bound the objective's input gradient (`gradient_bound`; smear and mixed branching use it).
-        start: optional ``(B, sum n_k)`` lower slopes in [0, 1] to start the slope search from (α-CROWN's warm
-            start: the slopes found for each box's parent, `ObjectiveBound.slopes`).
+        start: optional ``(B, sum n_k)`` lower slopes to start the slope search from (α-CROWN's warm start:
+            the slopes found for each box's parent, `ObjectiveBound.slopes`, uint8 in 1/255; numbers in
+            [0, 1] are rounded to that).
         candidates: optional ``(B, sum n_k)`` 0/1: per box, the hidden neurons that may be live on it, e.g.
             `ObjectiveBound.live` of a box that contains it. The others must be dead on it (pre-activation at
             most 0 everywhere on the box): every pass on that box then skips them. The bounds are never
@@ -374,6 +376,8 @@ def objective_upper(
     CROWN's backward pass and the slope search as `Enclosure.objective_upper` (the numpy reference: the same
     bounds up to the float32 search's summation order).
     """
+    if start is not None and start.dtype != np.uint8:  # slopes given as numbers in [0, 1]
+        start = np.rint(np.clip(start, 0, 1) * 255).astype(np.uint8)
     crown, zono, lam, attribution, slopes, live, g, values = objective_boxes(
         layers, lower, upper, c, alpha_steps, ALPHA_RATE, above, gradient, start, candidates
     )
@@ -473,7 +477,8 @@ class Enclosure:
         todo = np.arange(c.shape[0]) if above is None else np.flatnonzero(crown[:, 0] > above)
         if tune and todo.size:
             part = rows if todo.size == c.shape[0] else rows.boxes(todo)
-            tuned_slopes = part.search_slopes(layers, alpha_steps, None if start is None else start[todo][:, live.flat])
+            first = None if start is None else start[todo][:, live.flat] / 255
+            tuned_slopes = part.search_slopes(layers, alpha_steps, first)
             tuned = part.backward(layers, _subset(shares, todo), tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
             crown[todo[better]], lam[todo[better]] = tuned[0][better], tuned[1][better]
@@ -494,7 +499,8 @@ class Enclosure:
         offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
         bound = widen(bound, bound)[1]
         kept = np.arange(c.shape[0]) if above is None else np.flatnonzero(bound > above)
-        every = _scatter(slopes, live.flat, live.width)  # a dead neuron's lower slope is 0, as CROWN's adaptive one
+        # a dead neuron's lower slope is 0, as CROWN's adaptive one; handed on in 1/255 (`ObjectiveBound.slopes`)
+        every = _scatter(np.rint(slopes * 255).astype(np.uint8), live.flat, live.width)
         return bound, lam, attribution, every, widen(offset, offset)[1], kept
 
 

@@ -132,7 +132,7 @@ class _Pool:
 
 class _Inheritance:
     """What the open sub-boxes hand their children, one row per slot: their best lower slopes (α-CROWN's warm
-    start; float16, slopes need no precision: any value in [0, 1] is sound) and their live neurons (packed
+    start; uint8 in 1/255, slopes need no precision: any value in [0, 1] is sound) and their live neurons (packed
     bits; a neuron dead on a box is dead on its children, which drop it: `objective_upper`'s ``candidates``).
 
     The pool holds slot numbers, so pruning and selecting sub-boxes never copies these rows; freed slots are
@@ -141,7 +141,7 @@ class _Inheritance:
 
     def __init__(self, width: int):
         self.width = width
-        self.rows = np.zeros((0, width), dtype=np.float16)
+        self.rows = np.zeros((0, width), dtype=np.uint8)
         self.live = np.zeros((0, (width + 7) // 8), dtype=np.uint8)
         self.free = np.empty(0, dtype=np.int64)
 
@@ -150,7 +150,7 @@ class _Inheritance:
         if self.free.size < k:
             old = self.rows.shape[0]
             grow = max(k - self.free.size, old)
-            self.rows = np.concatenate([self.rows, np.zeros((grow, self.rows.shape[1]), dtype=np.float16)])
+            self.rows = np.concatenate([self.rows, np.zeros((grow, self.rows.shape[1]), dtype=np.uint8)])
             self.live = np.concatenate([self.live, np.zeros((grow, self.live.shape[1]), dtype=np.uint8)])
             self.free = np.concatenate([np.arange(old, old + grow), self.free])
         slots, self.free = self.free[self.free.size - k :], self.free[: self.free.size - k]
@@ -160,7 +160,7 @@ class _Inheritance:
 
     def take(self, slots: IntArray) -> tuple[Array, Array]:
         """The slopes and live neurons of ``slots``, which are freed."""
-        slopes = self.rows[slots].astype(np.float32)
+        slopes = self.rows[slots]
         live = np.unpackbits(self.live[slots], axis=1, count=self.width).astype(bool)
         self.release(slots)
         return slopes, live
@@ -252,7 +252,7 @@ def maximize(
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
         linear = np.empty((lo.shape[0], n + 1))
-        found = np.empty((lo.shape[0], inherited_rows.width), dtype=np.float32)
+        found = np.empty((lo.shape[0], inherited_rows.width), dtype=np.uint8)
         live = np.empty((lo.shape[0], inherited_rows.width), dtype=bool)
         order = np.argsort(owner, kind="stable")
         points = np.empty((2, lo.shape[0], n))
