@@ -49,17 +49,20 @@ def test_published_network_cells_are_sound(rng):
     assert np.all(cb.phi_min <= phi.min(axis=1)) and np.all(phi.max(axis=1) <= cb.phi_max)
 
 
-def test_results_do_not_depend_on_the_worker_count():
-    """Cells are searched in the same chunks for any worker count, so the bounds are identical bit for bit;
-    on the published network the grouping itself matters (a call drops the neurons dead on all its boxes),
-    which this would catch if one process grouped the cells differently."""
+def test_results_do_not_depend_on_workers_chunks_or_batches():
+    """Every sub-box is bounded on its own (the compiled kernel) and every problem's search is its own, so the
+    bounds are identical bit for bit whatever the worker count, the chunks of cells and the batch size."""
     path = published("full_mlp_supervised.nnet")
     net = load_nnet(path, normalization="ignore", input_scale=PUBLISHED_INPUT_SCALE).then_affine([[-0.74, -0.44]])
     p_edges, t_edges = np.linspace(-11, 11, 129), np.linspace(-30, 30, 129)
     cells = [(64, 60 + j) for j in range(6)]
     lo = np.array([[p_edges[i], t_edges[j]] for i, j in cells])
     hi = np.array([[p_edges[i + 1], t_edges[j + 1]] for i, j in cells])
-    one = control_bounds(net, lo, hi, max_splits=40, chunk=3)
-    two = control_bounds(net, lo, hi, max_splits=40, chunk=3, workers=2)
-    for name in ("phi_min", "phi_max", "gap_min", "gap_max", "n_splits"):
-        np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
+    one = control_bounds(net, lo, hi, max_splits=40, chunk=6)
+    for other in (
+        control_bounds(net, lo, hi, max_splits=40, chunk=3, workers=2),
+        control_bounds(net, lo, hi, max_splits=40, chunk=2),
+        control_bounds(net, lo, hi, max_splits=40, chunk=6, batch_size=16),
+    ):
+        for name in ("phi_min", "phi_max", "gap_min", "gap_max", "n_splits"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(other, name), err_msg=name)

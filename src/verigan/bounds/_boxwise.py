@@ -245,10 +245,31 @@ def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slo
 
 
 @njit(cache=True, fastmath=_FAST)
-def _search(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope, steps, rate, scratch, best):
+def _search(
+    c,
+    mid,
+    rad,
+    cs,
+    in_pos,
+    ins,
+    w,
+    ws,
+    biases,
+    cand,
+    kind,
+    s,
+    t,
+    slope,
+    steps,
+    rate,
+    scratch,
+    best,
+    best_tape,
+    best_lam,
+):
     """Projected Adam on the unstable neurons' lower slopes from ``slope`` (as `_Rows.search_slopes`, here in
-    float64: compiled, it costs no more than float32); the best slopes seen are written to ``best``. The
-    result is only a choice of slopes, each sound; the caller bounds with them again."""
+    float64: compiled, it costs no more than float32). Returns the best bound seen, its slopes (``best``), and
+    its backward pass's ``best_tape`` and ``best_lam`` (`_backward`: every slope in [0, 1] is sound)."""
     n_layers = len(biases)
     last = n_layers - 1
     size = cs[last]
@@ -265,6 +286,8 @@ def _search(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope
         if step == 0 or bound < best_bound:
             best_bound = bound
             best[:size] = slope[:size]
+            best_tape[:size] = tape[:size]
+            best_lam[:n] = lam_in[:n]
         if step == steps:
             break
         # d bound / d slopes, from the input side up
@@ -300,6 +323,7 @@ def _search(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope
                 elif kind[p] == 0:
                     nxt[jj] = 0
             cur, nxt = nxt, cur
+    return best_bound
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -464,7 +488,7 @@ def _boxes(
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
                     init[p] = start[b, offsets[k] + cand[p]] / 255 if use_start and kind[p] == 2 else s64[p]
-            _search(
+            bound_t = _search(
                 cb,
                 mb,
                 rb,
@@ -483,34 +507,15 @@ def _boxes(
                 rate,
                 scratch_search,
                 best,
-            )
-            for p in range(size):
-                v = best[p]
-                tuned[p] = v if kind[p] == 2 and 0.0 <= v <= 1.0 else a64[p]
-            bound_t = _backward(
-                cb,
-                mb,
-                rb,
-                cs,
-                in_pos,
-                ins,
-                w64,
-                ws,
-                biases,
-                cand,
-                kind,
-                s64,
-                t64,
-                tuned,
                 tape_t,
                 lam_t,
-                scratch64[0],
-                scratch64[1],
             )
+            for p in range(size):
+                tuned[p] = best[p] if kind[p] == 2 else a64[p]
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
                     slopes[b, offsets[k] + cand[p]] = np.uint8(round(tuned[p] * 255))
-            if bound_t < bound:  # float64: never looser than CROWN's adaptive slopes
+            if bound_t < bound:  # never looser than CROWN's adaptive slopes
                 bound = bound_t
                 chosen = tuned
                 lam_out[b] = lam_t
@@ -595,7 +600,7 @@ def objective_boxes(
     the bounds."""
     batch = lower.shape[0]
     offsets, wt64, biases = layers.packed
-    dims = np.flatnonzero((upper > lower).any(axis=0)).astype(np.int64)
+    dims = np.arange(lower.shape[1], dtype=np.int64)  # every input has a generator row: per box, not per batch
     crown, zono, lam, attribution, slopes, live, g, values = _boxes(
         np.ascontiguousarray(lower, dtype=np.float64),
         np.ascontiguousarray(upper, dtype=np.float64),

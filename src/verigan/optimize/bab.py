@@ -199,9 +199,9 @@ def maximize(
         alpha_steps: steps of optimisation of the backward pass's lower slopes per sub-box (α-CROWN; 0 is
             CROWN's adaptive slopes). 5 doubled the bounds converged at the default budget on the published
             network at about the same time per cell.
-        batch_size: sub-boxes bounded per call, grouped by problem: neighbouring problems' sub-boxes share
-            most of their dead neurons, which a call drops from its products (`verigan.bounds.base.Layers.
-            restrict`). 128 measured faster than 64 and than 2048 on the published network (same results).
+        batch_size: sub-boxes per bound call. The compiled kernel bounds each sub-box on its own, so only the
+            calls' overhead depends on it, not the results (128, 1024 and 4096 measured the same time on the
+            published network).
         max_active: problems in flight at once.
         splits_per_round: sub-boxes each problem bisects per round; ``None`` fills the batch
             (``batch_size // (2 * active problems)``, at least 1). A fixed number makes every problem's
@@ -245,9 +245,7 @@ def maximize(
         """Bounds, scores, slopes and live neurons of sub-boxes (slope search from ``start``, neurons outside
         ``candidates`` dead: their parents'), and concrete values at centres and linear-bound corners.
 
-        Boxes are bounded in chunks of ``batch_size`` in problem order: the neurons dead in every box of a
-        chunk drop out of its products, and the sub-boxes of neighbouring cells share most dead neurons
-        (5 % faster than chunks of similar size, on a band of the published grid).
+        Boxes are bounded in chunks of ``batch_size``, in problem order.
         """
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)

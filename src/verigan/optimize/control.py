@@ -73,11 +73,9 @@ def control_bounds(
             per bound.
         progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
         workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits).
-        chunk: cells per independent search: the cells are taken in consecutive chunks of ``chunk``, one
-            after the other or in ``workers`` processes, so the results do not depend on ``workers``. They do
-            depend on how cells are grouped, by up to ~1e-5 in a bound (measured on the published network;
-            sound either way): a batch drops the neurons dead on all its sub-boxes and their parents, so its
-            composition changes the products' summation and which neurons a sub-box's DeepZ pass sees.
+        chunk: cells per search: the cells are taken in consecutive chunks of ``chunk``, one after the other
+            or in ``workers`` processes. Every bound's search is independent of the others' (each sub-box is
+            bounded on its own), so the results depend neither on ``workers`` nor on ``chunk``.
 
     Returns:
         `ControlBounds` for every cell.
