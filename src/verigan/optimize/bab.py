@@ -63,17 +63,19 @@ ASCENT_STEPS = 40
 """Steps of `maximize`'s projected gradient ascent for problems that stop short of tol."""
 
 
-def _gradient(layers: Layers, x: Array, c: Array) -> Array:
-    """``d(c . f)/dx`` at points ``x`` ``(P, n)`` (one objective ``c`` ``(P, m)`` each), in float64."""
+def _value_and_gradient(layers: Layers, x: Array, c: Array) -> tuple[Array, Array]:
+    """``c . f(x)`` and ``d(c . f)/dx`` at points ``x`` ``(P, n)`` (one objective ``c`` ``(P, m)`` each), in
+    float64, every row on its own (einsum's loops, not BLAS: the same digits whatever the other rows)."""
     masks, h = [], x
     for k in range(len(layers.weights) - 1):
-        h = h @ layers.transposed[k] + layers.biases[k]
+        h = np.einsum("pi,ji->pj", h, layers.weights[k]) + layers.biases[k]
         masks.append(h > 0)
         h = np.maximum(h, 0)
-    g = c @ layers.weights[-1]
+    value = ((np.einsum("pi,ji->pj", h, layers.weights[-1]) + layers.biases[-1]) * c).sum(axis=1)
+    g = np.einsum("pm,mi->pi", c, layers.weights[-1])
     for k in range(len(masks) - 1, -1, -1):
-        g = (g * masks[k]) @ layers.weights[k]
-    return g
+        g = np.einsum("pj,ji->pi", g * masks[k], layers.weights[k])
+    return value, g
 
 
 def _best_per_owner(owner: IntArray, values: Array) -> IntArray:
@@ -225,7 +227,6 @@ def maximize(
         raise InputError(f"splits_per_round must be >= 1, got {splits_per_round}")
     lower, upper = check_boxes(network, lower, upper)
     layers = Layers.of(network)
-    fused = network.fused()
     smear = branching in ("sensitivity", "mixed")
     n_problems, n = lower.shape
     c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
@@ -271,16 +272,15 @@ def maximize(
             sensitivity = branching_score(branching, ob.attribution, ob.gradient * (hi[e] - lo[e]) if smear else None)
             ub[e], score[e], found[e], live[e] = ob.bound, sensitivity, ob.slopes, ob.live
             linear[e] = np.concatenate([ob.direction, ob.offset[:, None]], axis=1)
-            # concrete candidates: the centre and the corner that maximises the linear bound (their values
-            # from the bound call, on each box's live neurons: the same function there)
+            # concrete candidates: the centre and the corner that maximises the linear bound
             points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
             screened[:, e] = ob.values.T
         points = points.reshape(-1, n)
         both = np.concatenate([owner, owner])
-        # each problem's best candidate re-evaluated in float64: the value is attained
+        # each problem's best candidate: its value is attained (computed in float64 on the box's live neurons,
+        # box by box, so it does not depend on which other boxes share the call)
         top = _best_per_owner(both, screened.ravel())
-        who, points = both[top], points[top]
-        values = (fused.evaluate(points) * c[who]).sum(axis=1)
+        who, points, values = both[top], points[top], screened.ravel()[top]
         better = values > best[who]
         best[who[better]] = values[better]
         best_x[who[better]] = points[better]
@@ -294,11 +294,13 @@ def maximize(
             return
         lo, hi, cp = lower[problems], upper[problems], c[problems]
         x, value = best_x[problems], best[problems]
+        grad = _value_and_gradient(layers, x, cp)[1]
         for step in np.geomspace(0.1, 1e-5, ASCENT_STEPS):
-            trial = np.clip(x + step * (hi - lo) * np.sign(_gradient(layers, x, cp)), lo, hi)
-            trial_value = (fused.evaluate(trial) * cp).sum(axis=1)
+            trial = np.clip(x + step * (hi - lo) * np.sign(grad), lo, hi)
+            trial_value, trial_grad = _value_and_gradient(layers, trial, cp)
             better = trial_value > value
             x, value = np.where(better[:, None], trial, x), np.where(better, trial_value, value)
+            grad = np.where(better[:, None], trial_grad, grad)
         best[problems], best_x[problems] = value, x
 
     results = []
