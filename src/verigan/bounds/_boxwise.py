@@ -266,10 +266,12 @@ def _search(
     best,
     best_tape,
     best_lam,
+    goal,
 ):
     """Projected Adam on the unstable neurons' lower slopes from ``slope`` (as `_Rows.search_slopes`, here in
-    float64: compiled, it costs no more than float32). Returns the best bound seen, its slopes (``best``), and
-    its backward pass's ``best_tape`` and ``best_lam`` (`_backward`: every slope in [0, 1] is sound)."""
+    float64: compiled, it costs no more than float32), stopping early once the bound is at most ``goal`` (the
+    box is then pruned: more steps would change nothing). Returns the best bound seen, its slopes (``best``),
+    and its backward pass's ``best_tape`` and ``best_lam`` (`_backward`: every slope in [0, 1] is sound)."""
     n_layers = len(biases)
     last = n_layers - 1
     size = cs[last]
@@ -288,7 +290,7 @@ def _search(
             best[:size] = slope[:size]
             best_tape[:size] = tape[:size]
             best_lam[:n] = lam_in[:n]
-        if step == steps:
+        if step == steps or best_bound <= goal:
             break
         # d bound / d slopes, from the input side up
         for i in range(n):
@@ -509,6 +511,7 @@ def _boxes(
                 best,
                 tape_t,
                 lam_t,
+                above[b] - margin * (1 + abs(above[b])) - 1e-12,  # bounds at most this are pruned, margin and all
             )
             for p in range(size):
                 tuned[p] = best[p] if kind[p] == 2 else a64[p]
