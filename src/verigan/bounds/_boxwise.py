@@ -186,11 +186,12 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
 
 
 @njit(cache=True, fastmath=_FAST)
-def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope, tape, lam_in, cur, nxt):
-    """CROWN's recursion on one box, in the type of ``w`` (``kind`` per candidate: 0 dead, 1 active,
-    2 unstable; ``s, t`` the upper lines, ``slope`` the lower lines' slopes): the bound. ``tape`` (per
-    candidate, the coefficient on its output) and ``lam_in`` (the map on ``x``) are filled; ``cur``, ``nxt``
-    scratch."""
+def _backward(c, mid, rad, box, s, t, slope, tape, lam_in, cur, nxt):
+    """CROWN's recursion on one box: the bound. ``box`` is the box's network as `_deepz` left it, ``(cs,
+    in_pos, ins, w, ws, biases, cand, kind)``, ``kind`` per candidate 0 dead, 1 active, 2 unstable; ``s, t``
+    are the upper lines, ``slope`` the lower lines' slopes. ``tape`` (per candidate, the coefficient on its
+    output) and ``lam_in`` (the map on ``x``) are filled; ``cur``, ``nxt`` scratch."""
+    cs, in_pos, ins, w, ws, biases, cand, kind = box
     n_layers = len(biases)
     n = mid.size
     last = n_layers - 1
@@ -245,33 +246,12 @@ def _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slo
 
 
 @njit(cache=True, fastmath=_FAST)
-def _search(
-    c,
-    mid,
-    rad,
-    cs,
-    in_pos,
-    ins,
-    w,
-    ws,
-    biases,
-    cand,
-    kind,
-    s,
-    t,
-    slope,
-    steps,
-    rate,
-    scratch,
-    best,
-    best_tape,
-    best_lam,
-    goal,
-):
+def _search(c, mid, rad, box, s, t, slope, steps, rate, scratch, best, best_tape, best_lam, goal):
     """Projected Adam on the unstable neurons' lower slopes from ``slope`` (as `_Rows.search_slopes`, here in
     float64: compiled, it costs no more than float32), stopping early once the bound is at most ``goal`` (the
     box is then pruned: more steps would change nothing). Returns the best bound seen, its slopes (``best``),
     and its backward pass's ``best_tape`` and ``best_lam`` (`_backward`: every slope in [0, 1] is sound)."""
+    cs, in_pos, ins, w, ws, biases, cand, kind = box
     n_layers = len(biases)
     last = n_layers - 1
     size = cs[last]
@@ -284,7 +264,7 @@ def _search(
         second[p] = 0
     best_bound = np.inf
     for step in range(steps + 1):
-        bound = _backward(c, mid, rad, cs, in_pos, ins, w, ws, biases, cand, kind, s, t, slope, tape, lam_in, cur, nxt)
+        bound = _backward(c, mid, rad, box, s, t, slope, tape, lam_in, cur, nxt)
         if step == 0 or bound < best_bound:
             best_bound = bound
             best[:size] = slope[:size]
@@ -329,8 +309,9 @@ def _search(
 
 
 @njit(cache=True, fastmath=_FAST)
-def _forward(x, cs, in_pos, ins, w, ws, biases, cand, kind, c, h, z):
+def _forward(x, box, c, h, z):
     """``c . f(x)`` on the box's live neurons (float64; ``h``, ``z`` scratch)."""
+    cs, in_pos, ins, w, ws, biases, cand, kind = box
     n_layers = len(biases)
     for i in range(x.size):
         h[i] = x[i]
@@ -463,70 +444,28 @@ def _boxes(
                     a64[p] = 1.0 if hi >= -lo else 0.0
                 live[b, offsets[k] + cand[p]] = hi > 0
         mb, rb = mid[b], rad[b]
-        bound = _backward(
-            cb,
-            mb,
-            rb,
-            cs,
-            in_pos,
-            ins,
-            w64,
-            ws,
-            biases,
-            cand,
-            kind,
-            s64,
-            t64,
-            a64,
-            tape64,
-            lam64,
-            scratch64[0],
-            scratch64[1],
-        )
-        chosen = a64
+        box = (cs, in_pos, ins, w64, ws, biases, cand, kind)  # this box's network
+        bound = _backward(cb, mb, rb, box, s64, t64, a64, tape64, lam64, scratch64[0], scratch64[1])
+        chosen, handed = a64, a64
         lam_out[b] = lam64
         todo = tune and bound > above[b]
         if todo:
             for k in range(n_layers - 1):
                 for p in range(cs[k], cs[k + 1]):
                     init[p] = start[b, offsets[k] + cand[p]] / 255 if use_start and kind[p] == 2 else s64[p]
-            bound_t = _search(
-                cb,
-                mb,
-                rb,
-                cs,
-                in_pos,
-                ins,
-                w64,
-                ws,
-                biases,
-                cand,
-                kind,
-                s64,
-                t64,
-                init,
-                steps,
-                rate,
-                scratch_search,
-                best,
-                tape_t,
-                lam_t,
-                above[b] - margin * (1 + abs(above[b])) - 1e-12,  # bounds at most this are pruned, margin and all
-            )
+            goal = above[b] - margin * (1 + abs(above[b])) - 1e-12  # bounds at most this are pruned, margin and all
+            bound_t = _search(cb, mb, rb, box, s64, t64, init, steps, rate, scratch_search, best, tape_t, lam_t, goal)
             for p in range(size):
                 tuned[p] = best[p] if kind[p] == 2 else a64[p]
-            for k in range(n_layers - 1):
-                for p in range(cs[k], cs[k + 1]):
-                    slopes[b, offsets[k] + cand[p]] = np.uint8(round(tuned[p] * 255))
+            handed = tuned
             if bound_t < bound:  # never looser than CROWN's adaptive slopes
                 bound = bound_t
                 chosen = tuned
                 lam_out[b] = lam_t
                 tape64[:size] = tape_t[:size]
-        else:
-            for k in range(n_layers - 1):
-                for p in range(cs[k], cs[k + 1]):
-                    slopes[b, offsets[k] + cand[p]] = np.uint8(round(a64[p] * 255))
+        for k in range(n_layers - 1):  # the slopes handed to sub-boxes, in 1/255
+            for p in range(cs[k], cs[k + 1]):
+                slopes[b, offsets[k] + cand[p]] = np.uint8(round(handed[p] * 255))
         crown_out[b] = bound
         if todo or not tune:  # attribution: only boxes that can stay open read it
             for p in range(size):
@@ -542,18 +481,19 @@ def _boxes(
                     attribution[b, dims[r]] += err * (abs(np.float64(in_gen[r, p])) / share)
         top = min(bound, zono)
         if want_gradient and top + margin * (1 + abs(top)) > above[b]:
-            _gradient_bound(cb, n, cs, in_pos, ins, w64, ws, kind, scratch64[0], scratch64[1], gradient[b])
-        values[b, 0] = _forward(mb, cs, in_pos, ins, w64, ws, biases, cand, kind, cb, scratch64[0], scratch64[1])
+            _gradient_bound(cb, n, box, scratch64[0], scratch64[1], gradient[b])
+        values[b, 0] = _forward(mb, box, cb, scratch64[0], scratch64[1])
         for i in range(n):
             point[i] = upper[b, i] if lam_out[b, i] >= 0 else lower[b, i]
-        values[b, 1] = _forward(point, cs, in_pos, ins, w64, ws, biases, cand, kind, cb, scratch64[0], scratch64[1])
+        values[b, 1] = _forward(point, box, cb, scratch64[0], scratch64[1])
     return crown_out, zono_out, lam_out, attribution, slopes, live, gradient, values
 
 
 @njit(cache=True, fastmath=_FAST)
-def _gradient_bound(c, n, cs, in_pos, ins, w, ws, kind, cur, nxt, out):
+def _gradient_bound(c, n, box, cur, nxt, out):
     """ReluVal's interval gradient on one box (as `verigan.bounds.linear.gradient_bound`) into ``out``: a
     ReLU's derivative lies in [0, 1] on its live neurons and is 0 on the dead ones."""
+    cs, in_pos, ins, w, ws, _, _, kind = box
     last = len(cs) - 2
     m = cs[last + 1] - cs[last]
     width = n if last == 0 else cs[last] - cs[last - 1]
