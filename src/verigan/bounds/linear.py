@@ -24,15 +24,7 @@ import numpy as np
 
 from verigan._typing import Array
 from verigan.bounds._boxwise import objective_boxes
-from verigan.bounds.base import (
-    Bounds,
-    Domain,
-    Layers,
-    check_boxes,
-    live_neurons,
-    triangle_slope,
-    widen,
-)
+from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, live_neurons, triangle_slope, widen
 from verigan.bounds.zonotope import ZonotopePass, input_half_widths, propagate_zonotope
 from verigan.networks.network import Network
 
