@@ -1,4 +1,4 @@
-"""The contract of a bound domain, and the one entry point `output_bounds`.
+"""The contract of a bound domain (the entry point `output_bounds` is in `verigan.bounds.output`).
 
 A domain takes a ReLU network (already fused: no input or output transform, see `Network.fused`) and a batch
 of input boxes ``lower, upper`` of shape ``(B, n)``, and returns elementwise output bounds of shape ``(B, m)``
@@ -176,22 +176,3 @@ def similar_sizes(lower: Array, upper: Array, size: int, scale: Array | None = N
     volume = np.log(width if scale is None else width / scale).sum(axis=1)
     order = np.argsort(volume, kind="stable")
     return [order[s : s + size] for s in range(0, order.size, size)]
-
-
-def output_bounds(network: Network, lower, upper, domain: Domain | None = None) -> Bounds:
-    """Sound elementwise bounds of ``network`` over each input box.
-
-    Arguments:
-        network: the network (its domain clip is handled by intersecting the boxes with it).
-        lower, upper: boxes, shape ``(B, n_in)``, physical input units.
-        domain: `Interval()`, `Zonotope()` or `Linear()` (default).
-
-    Returns:
-        `Bounds` with ``lower, upper`` of shape ``(B, n_out)``, widened by the rounding margin.
-    """
-    from verigan.bounds.linear import Linear
-
-    lower, upper = check_boxes(network, lower, upper)
-    domain = Linear() if domain is None else domain
-    out = domain.propagate(Layers.of(network), lower, upper)
-    return Bounds(*widen(out.lower, out.upper))
