@@ -9,11 +9,22 @@ from collections.abc import Callable, Iterator, Sequence
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform has one, else every core): the
+    default number of workers of every command."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no sched_getaffinity (macOS, Windows)
+        return os.cpu_count() or 1
+
+
 def in_processes(fn: Callable, jobs: Sequence, workers: int) -> Iterator[tuple[int, object]]:
-    """Yield ``(k, fn(jobs[k]))`` as jobs finish: in order in this process when ``workers == 1``, else in
-    ``workers`` spawned processes with one BLAS thread each (on a small machine a multi-threaded BLAS mostly
-    waits). ``fn`` and the jobs must be picklable for more than one worker."""
-    if workers == 1:
+    """Yield ``(k, fn(jobs[k]))`` as jobs finish: in order in this process when ``workers == 1`` or there is
+    only one job, else in ``min(workers, len(jobs))`` spawned processes with one BLAS thread each (on a small
+    machine a multi-threaded BLAS mostly waits). ``fn`` and the jobs must be picklable for more than one
+    worker."""
+    workers = min(workers, len(jobs))
+    if workers <= 1:
         for k, job in enumerate(jobs):
             yield k, fn(job)
         return

@@ -14,8 +14,10 @@ def _net(tmp_path, rng, outputs=2):
     return path
 
 
-def _run(path, out, *extra):
-    return main(bounds_args(path, out, (4, 3), "--max-splits", "40", *extra))
+def _run(path, out, *extra, workers=1):
+    """``verigan bounds`` on a 4 x 3 grid, in one process unless told (the default, every core, is tested
+    in tests/cli/test_workers.py; the results do not depend on it)."""
+    return main(bounds_args(path, out, (4, 3), "--max-splits", "40", "--workers", str(workers), *extra))
 
 
 def test_writes_sound_bounds_in_the_documented_layout(tmp_path, rng):
@@ -103,7 +105,7 @@ def test_workers_give_the_results_of_one_process(tmp_path, rng):
     path = _net(tmp_path, rng)
     one, two = tmp_path / "one.npz", tmp_path / "two.npz"
     assert _run(path, one, "--chunk", "5") == 0
-    assert _run(path, two, "--workers", "2", "--chunk", "5") == 0
+    assert _run(path, two, "--chunk", "5", workers=2) == 0
     with np.load(one) as a, np.load(two) as b:
         assert str(a["settings"]) == str(b["settings"])  # the worker count is not a setting: results agree
         for key in ("phi_min", "phi_max", "gap_min", "gap_max", "n_splits_min", "n_splits_max"):

@@ -31,6 +31,8 @@ def test_run_prints_where_the_report_is_and_flags_override(tmp_path, capsys):
             "--recall-images",
             "0",
             "--no-simulate",
+            "--workers",
+            "1",
         ]
     )
     assert code == 0
@@ -63,6 +65,8 @@ def test_run_prints_where_the_report_is_and_flags_override(tmp_path, capsys):
                 "--no-simulate",
                 "--recall-images",
                 "0",
+                "--workers",
+                "1",
             ]
         )
         == 0

@@ -193,7 +193,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(Path.cwd())}
     killed = tmp_path / "killed"
     proc = subprocess.Popen(
-        _verigan("run", str(path), "--out", str(killed)),
+        _verigan("run", str(path), "--out", str(killed), "--workers", "1"),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -220,7 +220,11 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     stored = store.chunks(key)  # readable after the kill
     assert 5 <= len(stored) < 64
     resumed = subprocess.run(
-        _verigan("run", str(path), "--out", str(killed)), env=env, capture_output=True, text=True, timeout=120
+        _verigan("run", str(path), "--out", str(killed), "--workers", "1"),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert resumed.returncode == 0, resumed.stderr
     summary = json.loads((killed / "summary.json").read_text())

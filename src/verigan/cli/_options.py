@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from verigan._errors import InputError
+from verigan._parallel import available_cores
 
 
 def require_finite(**options) -> None:
@@ -41,6 +42,18 @@ def write_npy(path: Path, array, option: str = "--out") -> None:
             np.save(f, array)
     except OSError as e:
         raise InputError(f"{option} {path}: cannot write ({e.strerror})") from None
+
+
+def workers_option(help: str):
+    """``--workers N`` for a command, by default the cores this process may use (`available_cores`): the
+    results of every command are the same for any number of workers."""
+    return click.option(
+        "--workers",
+        type=click.IntRange(min=1),
+        default=available_cores,
+        show_default=f"the cores this process may use, {available_cores()} here",
+        help=help,
+    )
 
 
 def network_conventions(f):

@@ -12,7 +12,7 @@ import numpy as np
 
 from verigan._errors import InputError, StoreError
 from verigan.bounds.linear import ALPHA_STEPS
-from verigan.cli._options import load_network, network_conventions, progress_bar, require_finite
+from verigan.cli._options import load_network, network_conventions, progress_bar, require_finite, workers_option
 from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND
 from verigan.pipeline.problem import MAX_GRID
 
@@ -156,13 +156,7 @@ def _show(value) -> str:
     show_default=True,
     help="Sub-boxes each bound's search bisects per round (1: best-first).",
 )
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Processes, each with one BLAS thread, working on chunks of --chunk cells.",
-)
+@workers_option("Processes, each with one BLAS thread, working on chunks of --chunk cells.")
 @click.option(
     "--chunk",
     type=click.IntRange(min=1),

@@ -17,7 +17,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import load_network, network_conventions, write_npz
+from verigan.cli._options import load_network, network_conventions, workers_option, write_npz
 
 EMBEDDED = "embedded:"
 
@@ -108,13 +108,7 @@ def read_data(path: Path) -> tuple[np.ndarray, np.ndarray]:
 @click.option("--image-scale", type=float, default=0.5, show_default=True, help="Image = scale · G + shift.")
 @click.option("--image-shift", type=float, default=0.5, show_default=True)
 @click.option("--figures/--no-figures", default=True, show_default=True, help="Write the PNG figures.")
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Processes for the certified distances (the results do not depend on it).",
-)
+@workers_option("Processes for the certified distances (the results do not depend on it).")
 @click.option(
     "--chunk", type=click.IntRange(min=1), default=250, show_default=True, help="Images per independent search."
 )

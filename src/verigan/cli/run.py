@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 
 from verigan._errors import InputError
-from verigan.cli._options import progress_bar
+from verigan.cli._options import progress_bar, workers_option
 
 
 @click.command()
@@ -34,7 +34,7 @@ from verigan.cli._options import progress_bar
 @click.option("--recall-max-splits", type=int, default=None, help="Splits per recall image.")
 @click.option("--simulate/--no-simulate", default=None, help="Closed-loop simulations (taxi only).")
 @click.option("--seed", type=int, default=None, help="Seed of the held-out set and the simulations.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for the bounds.")
+@workers_option("Processes for the bounds.")
 @click.option(
     "--ray",
     "ray_address",
