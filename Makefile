@@ -1,4 +1,5 @@
-# Two commands on a fresh machine: `make run` (the main job) and `make test` (the tests).
+# Two commands on a fresh machine: `make run` (the main job) and `make test` (the tests); `make lint` (ruff, mypy)
+# runs before the tests in CI.
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -20,4 +21,6 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 
 lint: $(STAMP)
-	$(VENV)/bin/pip install -q ruff && $(VENV)/bin/ruff check src tests bench && $(VENV)/bin/ruff format --check src tests bench
+	$(VENV)/bin/ruff check src tests bench
+	$(VENV)/bin/ruff format --check src tests bench
+	$(VENV)/bin/mypy

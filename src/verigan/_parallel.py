@@ -5,8 +5,12 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from typing import TypeVar
 
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+Job = TypeVar("Job")
+Result = TypeVar("Result")
 
 
 def available_cores() -> int:
@@ -18,7 +22,7 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def in_processes(fn: Callable, jobs: Sequence, workers: int) -> Iterator[tuple[int, object]]:
+def in_processes(fn: Callable[[Job], Result], jobs: Sequence[Job], workers: int) -> Iterator[tuple[int, Result]]:
     """Yield ``(k, fn(jobs[k]))`` as jobs finish: in order in this process when ``workers == 1`` or there is
     only one job, else in ``min(workers, len(jobs))`` spawned processes with one BLAS thread each (on a small
     machine a multi-threaded BLAS mostly waits). ``fn`` and the jobs must be picklable for more than one

@@ -11,3 +11,5 @@ import numpy.typing as npt
 Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
+IndexArray = npt.NDArray[np.intp]
+"""Positions into an array, as numpy's index functions (``flatnonzero``, ``argsort``) return them."""

@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 
 from verigan._errors import InputError
-from verigan._typing import Array
+from verigan._typing import Array, IndexArray
 from verigan.networks.network import Network
 
 ROUNDING_MARGIN = 1e-9
@@ -61,8 +61,9 @@ class Layers:
     def single(self) -> Layers:
         """The same layers in float32, for float32 products: the slope search (whose result is re-checked in
         float64) and DeepZ's float32 generators (whose rounding the pass accounts for)."""
+        # float32 arrays where the type says float64 (`Array`): the one place `Layers` holds single precision
         return Layers(
-            *(
+            *(  # type: ignore[arg-type]
                 tuple(a.astype(np.float32) for a in part)
                 for part in (self.weights, self.biases, self.abs_weights, self.transposed)
             )
@@ -93,18 +94,18 @@ class Layers:
         """The number of hidden neurons, all layers together (the width of a row of per-neuron values)."""
         return int(sum(w.shape[0] for w in self.weights[:-1]))
 
-    def positions(self, live: list[Array]) -> Array:
+    def positions(self, live: list[IndexArray]) -> IndexArray:
         """Where the hidden neurons ``live`` (one index array per hidden layer) sit in a row of every hidden
         neuron (layer by layer)."""
         starts = np.cumsum([0] + [w.shape[0] for w in self.weights[:-1]])[:-1]
         return np.concatenate([start + i for start, i in zip(starts, live, strict=True)] or [np.zeros(0, dtype=int)])
 
-    def split(self, row: Array) -> list[Array]:
+    def split(self, row: Array) -> list[IndexArray]:
         """The per-layer index arrays of the hidden neurons marked in ``row`` ``(hidden_width,)`` (0/1)."""
         edges = np.cumsum([w.shape[0] for w in self.weights[:-1]])
         return [np.flatnonzero(part) for part in np.split(row, edges)[:-1]]
 
-    def restrict(self, live: list[Array]) -> Layers:
+    def restrict(self, live: list[IndexArray]) -> Layers:
         """The network without the hidden neurons outside ``live`` (one index array per hidden layer).
 
         On boxes where every dropped neuron is dead (its pre-activation upper bound at most 0, so its output
@@ -122,7 +123,7 @@ class Layers:
         )
 
 
-def live_neurons(preactivations) -> list[Array]:
+def live_neurons(preactivations) -> list[IndexArray]:
     """Per hidden layer, the neurons whose pre-activation upper bound is positive in some box of the batch;
     the others output exactly 0 on every box (`Layers.restrict` drops them)."""
     return [np.flatnonzero((u > 0).any(axis=0)) for _, u in preactivations]

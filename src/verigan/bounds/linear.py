@@ -22,7 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
-from verigan._typing import Array
+from verigan._typing import Array, BoolArray, IndexArray
 from verigan.bounds._boxwise import objective_boxes
 from verigan.bounds.base import Bounds, Domain, Layers, check_boxes, live_neurons, triangle_slope, widen
 from verigan.bounds.zonotope import ZonotopePass, input_half_widths, propagate_zonotope
@@ -77,7 +77,7 @@ class _Rows:
             _per_objective((upper - lower) / 2, q),
         )
 
-    def boxes(self, index: Array) -> _Rows:
+    def boxes(self, index: IndexArray) -> _Rows:
         """The rows of boxes ``index`` only."""
         i = (index[:, None] * self.q + np.arange(self.q)).ravel()
         return _Rows(
@@ -189,9 +189,9 @@ class _Rows:
             m_hat = first / (1 - 0.9 ** (step + 1))
             v_hat = second / (1 - 0.999 ** (step + 1))
             np.clip(flat - ALPHA_RATE * m_hat / (np.sqrt(v_hat) + 1e-12), 0.0, 1.0, out=flat)
-        best = [best[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        per_layer = [best[a:b] for a, b in zip(edges[:-1], edges[1:], strict=True)]
         found = []
-        for r, w, b in zip(self.relaxations, where, best, strict=True):
+        for r, w, b in zip(self.relaxations, where, per_layer, strict=True):
             dense = r.lower_slope.copy()
             dense[w] = np.clip(b.astype(np.float64), 0.0, 1.0)
             found.append(dense)
@@ -324,7 +324,7 @@ class ObjectiveBound:
     attribution: Array
     slopes: Array
     offset: Array
-    live: Array
+    live: BoolArray
     values: Array
 
 
@@ -386,7 +386,7 @@ def _evaluate(layers: Layers, x: Array, c: Array) -> Array:
     return ((h @ layers.transposed[-1] + layers.biases[-1]) * c).sum(axis=1)
 
 
-def _scatter(values: Array, flat: Array, width: int) -> Array:
+def _scatter(values: np.ndarray, flat: IndexArray, width: int) -> np.ndarray:
     """Rows ``(B, len(flat))`` of the neurons at ``flat`` as rows of every hidden neuron, zero elsewhere."""
     out = np.zeros((values.shape[0], width), dtype=values.dtype)
     out[:, flat] = values
@@ -420,11 +420,11 @@ class Enclosure:
             g = np.zeros_like(lam)
             live = self._live
             g[kept] = gradient_bound(live.layers.single, [(l[kept], u[kept]) for l, u in live.preactivations], c[kept])
-        live = [u > 0 for _, u in self.zonotope.preactivations]
-        live = np.concatenate(live, axis=1) if live else np.zeros((lam.shape[0], 0), dtype=bool)
+        active = [u > 0 for _, u in self.zonotope.preactivations]
+        active_rows = np.concatenate(active, axis=1) if active else np.zeros((lam.shape[0], 0), dtype=bool)
         corner = np.where(lam >= 0, self.upper, self.lower)
         values = np.stack([_evaluate(self.layers, x, c) for x in ((self.lower + self.upper) / 2, corner)], axis=1)
-        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, live, values)
+        return ObjectiveBound(bound, g, lam, attribution, slopes, offset, active_rows, values)
 
     @cached_property
     def _live(self) -> _Live:
@@ -474,11 +474,11 @@ class Enclosure:
             tuned = part.backward(layers, _subset(shares, todo), tuned_slopes)
             better = tuned[0][:, 0] < crown[todo, 0]  # float64: never looser than CROWN's adaptive slopes
             crown[todo[better]], lam[todo[better]] = tuned[0][better], tuned[1][better]
-            if attribute:
+            if attribution is not None and slopes is not None:  # attribute
                 attribution[todo[better]] = tuned[2][better, 0]
                 slopes[todo] = np.concatenate(tuned_slopes, axis=1)
             adaptive = todo[~better]  # their bound is CROWN's: so is their attribution
-            if attribute and adaptive.size:
+            if attribution is not None and adaptive.size:  # attribute
                 attribution[adaptive] = rows.boxes(adaptive).backward(layers, _subset(shares, adaptive))[2][:, 0]
         bound = np.minimum(crown[:, 0], _zonotope_objective(zp, c)[:, 0])
         if zp.interval is not None:
@@ -486,7 +486,7 @@ class Enclosure:
             interval = (c[:, 0] * (low + high) / 2).sum(axis=1) + (np.abs(c[:, 0]) * (high - low) / 2).sum(axis=1)
             bound = np.minimum(bound, interval)
         lam = lam[:, 0, :]
-        if not attribute:
+        if slopes is None:  # not attribute
             return widen(bound, bound)[1], lam, None, None, None, None
         offset = crown[:, 0] - (lam * (lower + upper) / 2).sum(axis=1) - (np.abs(lam) * (upper - lower) / 2).sum(axis=1)
         bound = widen(bound, bound)[1]
@@ -505,11 +505,11 @@ class _Live:
     neurons: list
     layers: Layers
     preactivations: list
-    flat: Array
+    flat: IndexArray
     width: int
 
 
-def _subset(shares, index: Array):
+def _subset(shares, index: IndexArray):
     """``shares`` (see `_Rows.backward`) of the boxes ``index`` only."""
     return None if shares is None else (lambda k, box, neuron: shares(k, index[box], neuron))
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from verigan._typing import Array
+from verigan._typing import Array, IndexArray
 from verigan.bounds.base import Bounds, Domain, Layers, triangle_slope
 
 
@@ -64,7 +64,7 @@ class ZonotopePass:
     generators: Array
     interval: tuple[Array, Array] | None
     input_generators: list[Array]
-    input_dims: Array
+    input_dims: IndexArray
     error: Array
     n_inputs: int
 
@@ -213,7 +213,7 @@ def propagate_zonotope(
         errors.abs_sum_into(total)
         radius = total.astype(np.float64) * (1 + 2 * _gamma(used, unit))[:, None]
         l, u = centre - radius - error, centre + radius + error
-        if interval:
+        if bounds is not None:  # the interval pass
             l, u = np.maximum(l, bounds[0]), np.minimum(u, bounds[1])
         preactivations.append((l, u))
         input_generators.append(inputs)

@@ -42,10 +42,10 @@ class Network:
 
     weights: tuple[Array, ...]
     biases: tuple[Array, ...]
-    input_offset: Array = field(default=None)  # type: ignore[assignment]
-    input_scale: Array = field(default=None)  # type: ignore[assignment]
-    output_offset: Array = field(default=None)  # type: ignore[assignment]
-    output_scale: Array = field(default=None)  # type: ignore[assignment]
+    input_offset: Array = field(default=None)  # type: ignore[arg-type]  # set in __post_init__
+    input_scale: Array = field(default=None)  # type: ignore[arg-type]  # set in __post_init__
+    output_offset: Array = field(default=None)  # type: ignore[arg-type]  # set in __post_init__
+    output_scale: Array = field(default=None)  # type: ignore[arg-type]  # set in __post_init__
     domain: tuple[Array, Array] | None = None
 
     def __post_init__(self):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,8 +36,8 @@ class _Lines:
 
     def __init__(self, path: Path, text: str):
         self.path = path
-        self.items = []
-        self.comments = []
+        self.items: list[tuple[int, str]] = []
+        self.comments: list[str] = []
         for number, line in enumerate(text.splitlines(), start=1):
             stripped = line.strip()
             if not stripped:
@@ -139,7 +140,7 @@ def load_nnet(path, *, normalization: str = "apply", input_scale=None) -> Networ
         extra = lines.items[lines.position][0]
         raise lines.error(extra, "data after the last layer's biases: layer sizes do not match the weights")
 
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if normalization == "apply":
         for name, values, number in (("means", means, means_line), ("ranges", ranges, ranges_line)):
             if len(values) != n_in + 1:
@@ -222,10 +223,10 @@ def save_nnet(network: Network, path, *, comment: str = "written by verigan") ->
     if not uniform_out:
         net = net.fused() if net.domain is None else net.fused().with_domain(*net.domain)
     n_in = net.n_inputs
+    big = np.finfo(np.float64).max
     if net.domain is None:
-        mins, maxs = [-np.finfo(np.float64).max] * n_in, [np.finfo(np.float64).max] * n_in
+        mins, maxs = np.full(n_in, -big), np.full(n_in, big)
     else:
-        big = np.finfo(np.float64).max
         mins, maxs = np.clip(net.domain[0], -big, big), np.clip(net.domain[1], -big, big)
     sizes = net.layer_sizes
     out = [f"// {line}" for line in comment.splitlines()] or ["//"]

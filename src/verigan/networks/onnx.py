@@ -576,20 +576,21 @@ def save_onnx(network: Network, path, *, dtype: str = "float32") -> None:
         nodes.append(helper.make_node(op, [current, *operands], [out], name=name, **attrs))
         current = out
 
-    lo, hi = (None, None) if network.domain is None else network.domain
-    if lo is not None and dtype == "float32":  # no finite float32 lies beyond these: clipping there is the identity
-        big = float(np.finfo(np.float32).max)
-        lo, hi = np.where(lo < -big, -np.inf, lo), np.where(hi > big, np.inf, hi)
-    if lo is not None and np.isfinite(np.concatenate([lo, hi])).any():
-        if np.all(lo == lo[0]) and np.all(hi == hi[0]):
-            lo_name = const("domain_lower", lo[0], "domain") if np.isfinite(lo[0]) else ""
-            hi_name = const("domain_upper", hi[0], "domain") if np.isfinite(hi[0]) else ""
-            step("Clip", [lo_name, hi_name], "domain_clip")
-        else:
-            if np.any(np.isfinite(lo)):
-                step("Max", [const("domain_lower", lo, "domain")], "domain_lower_max")
-            if np.any(np.isfinite(hi)):
-                step("Min", [const("domain_upper", hi, "domain")], "domain_upper_min")
+    if network.domain is not None:
+        lo, hi = network.domain
+        if dtype == "float32":  # no finite float32 lies beyond these: clipping there is the identity
+            big = float(np.finfo(np.float32).max)
+            lo, hi = np.where(lo < -big, -np.inf, lo), np.where(hi > big, np.inf, hi)
+        if np.isfinite(np.concatenate([lo, hi])).any():
+            if np.all(lo == lo[0]) and np.all(hi == hi[0]):
+                lo_name = const("domain_lower", lo[0], "domain") if np.isfinite(lo[0]) else ""
+                hi_name = const("domain_upper", hi[0], "domain") if np.isfinite(hi[0]) else ""
+                step("Clip", [lo_name, hi_name], "domain_clip")
+            else:
+                if np.any(np.isfinite(lo)):
+                    step("Max", [const("domain_lower", lo, "domain")], "domain_lower_max")
+                if np.any(np.isfinite(hi)):
+                    step("Min", [const("domain_upper", hi, "domain")], "domain_upper_min")
     if np.any(network.input_offset != 0):
         step("Sub", [const("input_offset", network.input_offset, "input offset")], "input_sub")
     if np.any(network.input_scale != 1):

@@ -217,7 +217,7 @@ def _read_csv_rows(path: Path, required: list[str]) -> list[tuple[int, dict]]:
 def _number(path: Path, line: int, row: dict, column: str) -> float:
     text = row.get(column)
     try:
-        value = float(text)
+        value = float(text if text is not None else "")  # a short row: None
     except (TypeError, ValueError):
         raise InputError(f"{path}, line {line}: column {column} = {text!r} is not a number") from None
     if not np.isfinite(value):

@@ -52,7 +52,7 @@ def capture_from_screenshot(rgb: np.ndarray) -> np.ndarray:
     image = Image.fromarray(rgb)
     if (width, height) != CAPTURE_SIZE:
         box = (0.0, height * ROW_CUT_FRACTION, float(width), float(height))
-        image = image.resize(CAPTURE_SIZE, Image.BILINEAR, box=box)
+        image = image.resize(CAPTURE_SIZE, Image.Resampling.BILINEAR, box=box)
     return np.asarray(image.convert("L"))
 
 
@@ -76,7 +76,7 @@ def from_capture(capture: np.ndarray) -> np.ndarray:
 
 def resize_cropped(cropped: np.ndarray) -> np.ndarray:
     """Step 4 on one cropped uint8 (130, 305) capture: bicubic resize, /255 → float64 (128, 256) in [0, 1]."""
-    image = Image.fromarray(np.ascontiguousarray(cropped)).resize(RESIZED_SIZE, Image.BICUBIC)
+    image = Image.fromarray(np.ascontiguousarray(cropped)).resize(RESIZED_SIZE, Image.Resampling.BICUBIC)
     return np.asarray(image, dtype=np.float64) / 255.0
 
 

@@ -29,6 +29,7 @@ import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -136,7 +137,7 @@ class RendererParams:
         unknown = sorted(set(values) - set(known))
         if unknown:
             raise InputError(f"{source}: unknown renderer parameter(s) {', '.join(unknown)}")
-        clean = {}
+        clean: dict[str, Any] = {}
         for name, value in values.items():
             if name == "tdz_bars":
                 try:

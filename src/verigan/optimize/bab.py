@@ -24,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import numpy as np
+import numpy.typing as npt
 
 from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
@@ -43,11 +44,11 @@ def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array
     published network it spent 4-5% fewer splits than attribution alone and halved the bounds left more than
     1e-2 from their best value at the default budget (256 and 96 cells).
     """
-    if rule == "attribution":
-        return attribution
-    if rule == "sensitivity":
-        return smear
-    if rule == "mixed":
+    if rule in ("sensitivity", "mixed"):
+        if smear is None:
+            raise ValueError(f"branching {rule!r} needs the smear scores")
+        if rule == "sensitivity":
+            return smear
         share = [x / np.maximum(x.sum(axis=1, keepdims=True), 1e-300) for x in (attribution, smear)]
         return share[0] + share[1]
     return attribution
@@ -147,7 +148,7 @@ class _Inheritance:
         self.live = np.zeros((0, (width + 7) // 8), dtype=np.uint8)
         self.free = np.empty(0, dtype=np.int64)
 
-    def put(self, slopes: Array, live: Array) -> IntArray:
+    def put(self, slopes: Array, live: BoolArray) -> IntArray:
         k = slopes.shape[0]
         if self.free.size < k:
             old = self.rows.shape[0]
@@ -160,7 +161,7 @@ class _Inheritance:
         self.live[slots] = np.packbits(live, axis=1)
         return slots
 
-    def take(self, slots: IntArray) -> tuple[Array, Array]:
+    def take(self, slots: IntArray) -> tuple[npt.NDArray[np.uint8], BoolArray]:
         """The slopes and live neurons of ``slots``, which are freed."""
         slopes = self.rows[slots]
         live = np.unpackbits(self.live[slots], axis=1, count=self.width).astype(bool)

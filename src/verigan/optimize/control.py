@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -85,7 +86,7 @@ def control_bounds(
             f"the control network must map (z1, z2, p, θ) to φ: got {network.n_inputs} inputs and "
             f"{network.n_outputs} outputs (give the control-law coefficients to fold two outputs into φ)"
         )
-    search = dict(
+    search: dict[str, Any] = dict(
         tol=tol,
         max_splits=max_splits,
         branching=branching,

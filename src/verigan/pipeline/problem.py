@@ -48,9 +48,10 @@ import importlib
 import importlib.util
 import math
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -247,7 +248,7 @@ def load_problem(path) -> Problem:
     upper = c.numbers(state, "state.upper", 2, base.state_upper)
     if not all(math.isfinite(v) for v in lower + upper) or not (lower[0] < upper[0] and lower[1] < upper[1]):
         raise ProblemError(f"{path}: state.lower {lower} must be finite and below state.upper {upper}")
-    grid = tuple(c.integers(state, "state.grid", 2, base.grid))
+    grid = _two(c.integers(state, "state.grid", 2, base.grid))
     if min(grid) < 1 or max(grid) > MAX_GRID:
         raise ProblemError(f"{path}: state.grid {list(grid)} must be positive and at most {MAX_GRID} a side")
     safe_lo = c.numbers(failure, "failure.safe_lower", 2, base.safe_lower)
@@ -293,14 +294,14 @@ def load_problem(path) -> Problem:
         image_shift=image_shift,
         coeffs=coeffs,
         latent_bound=latent_bound,
-        state_names=tuple(names),
-        state_lower=tuple(lower),
-        state_upper=tuple(upper),
+        state_names=_two(names),
+        state_lower=_two(lower),
+        state_upper=_two(upper),
         grid=grid,
-        safe_lower=tuple(safe_lo),
-        safe_upper=tuple(safe_hi),
-        initial_lower=tuple(init_lo),
-        initial_upper=tuple(init_hi),
+        safe_lower=_two(safe_lo),
+        safe_upper=_two(safe_hi),
+        initial_lower=_two(init_lo),
+        initial_upper=_two(init_hi),
         max_steps=max_steps,
         dynamics=dynamics,
         settings=settings_from(path, c.table(data, "settings")),
@@ -468,6 +469,15 @@ class _Checker:
         if scale is not None:
             scale = tuple(self.numbers(value, f"{key}.input_scale", None, None))
         return NetworkSource(file, norm, scale)
+
+
+T = TypeVar("T")
+
+
+def _two(values: Sequence[T]) -> tuple[T, T]:
+    """The two values of a list `_Checker` has checked to hold two."""
+    first, second = values
+    return first, second
 
 
 def _plain(value):

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata, resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -332,7 +333,9 @@ def reachability(problem: Problem, table) -> dict:
         part.upper > np.asarray(problem.safe_upper)
     ).any(axis=1)
     r1 = p1.solve(graph, failure)
-    init = p2.initial_set(part, problem.initial_lower, problem.initial_upper, grid_exit=grid_exit)
+    init = p2.initial_set(
+        part, np.asarray(problem.initial_lower), np.asarray(problem.initial_upper), grid_exit=grid_exit
+    )
     r2 = p2.solve(graph, init, max_steps=problem.max_steps)
     return {"graph": graph, "p1": r1, "p2": r2, "failure": failure, "unusable": unusable}
 
@@ -481,20 +484,21 @@ def simulations(problem: Problem, nets: Networks) -> dict:
     from verigan.simulate.trajectories import generated_observer, rendered_observer, simulate
 
     s = problem.settings
-    coeffs = tuple(problem.coeffs)
+    generator, controller = nets.generator, nets.controller
+    if generator is None or controller is None:
+        raise ValueError("the simulations need the problem's own generator and controller")
+    coeffs = (problem.coeffs[0], problem.coeffs[1])  # the taxi's steering law
     runs = {}
     for name, observe in (
         ("rendered", rendered_observer(s.seed)),
-        ("generated", generated_observer(nets.generator, latent_bound=problem.latent_bound, seed=s.seed)),
+        ("generated", generated_observer(generator, latent_bound=problem.latent_bound, seed=s.seed)),
     ):
-        runs[name] = simulate(
-            nets.controller, observe, np.array(SIM_STARTS_P), 0.0, duration=SIM_DURATION, coeffs=coeffs
-        )
+        runs[name] = simulate(controller, observe, np.array(SIM_STARTS_P), 0.0, duration=SIM_DURATION, coeffs=coeffs)
     return runs
 
 
 def versions() -> dict:
-    out = {"python": platform.python_version(), "platform": platform.platform()}
+    out: dict[str, str | None] = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in ("verigan", "numpy", "scipy", "matplotlib"):
         try:
             out[pkg] = metadata.version(pkg)
@@ -579,7 +583,7 @@ def run(
         skipped["recall"] = skipped["simulate"] = "the rendered observations exist for the taxi problem only"
     elif nets.generator.n_outputs != 128:
         skipped["recall"] = skipped["simulate"] = "the renderer makes 8×16 images; the generator's differ"
-    if "recall" not in skipped and s.recall_images > 0:
+    if "recall" not in skipped and s.recall_images > 0 and nets.generator is not None:
         start = time.perf_counter()
         recall = compute_recall(problem, nets.generator, store, progress)
         timings["recall"] = time.perf_counter() - start
@@ -598,7 +602,7 @@ def run(
     converged_step = int(r2.converged_step)
     gaps = np.concatenate([b["gap_min"], b["gap_max"]])
     known = np.isfinite(gaps)
-    summary = {
+    summary: dict[str, Any] = {
         "problem": problem.name,
         "source": problem.source,
         "headline": {

@@ -18,6 +18,7 @@ import re
 import zipfile
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def write_npz_atomic(path, arrays: dict[str, np.ndarray]) -> None:
+def write_npz_atomic(path, arrays: dict[str, Any]) -> None:
     """Write an ``.npz`` so that readers see the old file or the whole new one, never a part."""
     _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
 
@@ -110,7 +111,7 @@ class Store:
             _atomic_write(meta, lambda f: f.write(text))
         return folder
 
-    def put(self, key: str, index: int, arrays: dict[str, np.ndarray]) -> Path:
+    def put(self, key: str, index: int, arrays: dict[str, Any]) -> Path:
         """Write chunk ``index`` of ``key`` atomically (replacing an equal one from an earlier run)."""
         folder = self.folder(key)
         folder.mkdir(parents=True, exist_ok=True)

@@ -112,11 +112,11 @@ def simulate(
             i = c * substeps + j + 1
             out_p[:, i], out_theta[:, i], out_down[:, i] = p, theta, down
     return Trajectories(
-        time=np.arange(steps + 1) * dynamics.DT,
+        time=np.arange(steps + 1, dtype=np.float64) * dynamics.DT,
         p=out_p,
         theta=out_theta,
         downtrack=out_down,
-        control_time=np.arange(controls) * control_period,
+        control_time=np.arange(controls, dtype=np.float64) * control_period,
         **rec,
     )
 
