@@ -11,8 +11,13 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
-HELPERS = frozenset({"_errors", "_typing", "_parallel"})
-"""Every package may use these; they import nothing from verigan. (`_parallel` is not in STYLE.md's table.)"""
+HELPERS: dict[str, frozenset[str]] = {
+    # Every package may use these. `_errors` and `_typing` import nothing from verigan (STYLE.md); `_parallel`,
+    # not in STYLE.md's table, only those two.
+    "_errors": frozenset(),
+    "_typing": frozenset(),
+    "_parallel": frozenset({"_errors", "_typing"}),
+}
 
 STAGES = (
     "observations",
@@ -145,7 +150,8 @@ def against_order(graph: dict[str, set[str]]) -> list[str]:
             if there == here:
                 continue
             if here in HELPERS:
-                wrong.append(f"{source} -> {target}: a helper imports nothing from verigan")
+                if there not in HELPERS[here]:
+                    wrong.append(f"{source} -> {target}: {here} may not import {there}")
             elif there in HELPERS:
                 continue
             elif there not in MAY_IMPORT[here] | DEVIATIONS.get(here, {}).keys():
@@ -160,6 +166,7 @@ def against_order(graph: dict[str, set[str]]) -> list[str]:
 def test_the_table_is_one_order():
     """The table itself has no cycle (so it is an order of the stages) and names only real packages."""
     allowed = {p: set(MAY_IMPORT[p]) | DEVIATIONS.get(p, {}).keys() for p in MAY_IMPORT}
+    allowed |= {helper: set(row) for helper, row in HELPERS.items()}
     assert find_cycles(allowed) == []
     assert all(stage(m) in MAY_IMPORT or stage(m) in HELPERS for m in modules(SRC))
     assert not any("pipeline" in row or "cli" in row for p, row in allowed.items() if p != "cli")
@@ -225,7 +232,8 @@ def test_every_form_of_import_is_an_edge(tmp_path):
         ("bounds/box.py", "from verigan.optimize import bab\n", "bounds may not import optimize"),
         ("networks/net.py", "def f():\n    import verigan.pipeline.run\n", "networks may not import pipeline"),
         ("simulate/loop.py", "from verigan.reach import p1\n", "simulate may import ['verigan.reach.dynamics']"),
-        ("_typing.py", "from verigan._errors import E\n", "a helper imports nothing from verigan"),
+        ("_typing.py", "from verigan._errors import E\n", "_typing may not import _errors"),
+        ("_parallel.py", "from verigan.optimize import bab\n", "_parallel may not import optimize"),
         ("extra/x.py", "", "package 'extra' is not in the stage table"),
     ],
 )

@@ -252,7 +252,7 @@ def backward(
 ALPHA_STEPS = 4
 """Projected Adam steps on the lower slopes per bound (α-CROWN) by default; 0 keeps CROWN's adaptive slopes.
 Branch and bound starts each sub-box's search from its parent's slopes: 4 warm steps measured as tight as 5
-cold ones on the published network, at 5/6 of the cost."""
+cold ones on the published network, for less work (bench/README.md)."""
 ALPHA_RATE = 0.2
 """Adam's step length on the slopes (they live in [0, 1])."""
 
@@ -264,7 +264,7 @@ def optimized_slopes(
 
     With the intermediate bounds fixed, the bound is a piecewise-linear function of the slopes, and its
     gradient is one more pass through the layers. Projected Adam from the slopes ``u / (u - l)`` (DeepZ's), in
-    float32: every slope in [0, 1] is sound, so the search need not be exact, and it runs 2-3x faster. The
+    float32: every slope in [0, 1] is sound, so the search need not be exact, and float32 products are faster. The
     best slopes seen are then compared in float64 with CROWN's adaptive ones and kept only where they are
     tighter, so the bound is never looser than CROWN's.
     """

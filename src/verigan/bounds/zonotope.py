@@ -11,10 +11,10 @@ cheap whatever else is in their batch.
 
 A neuron dead in every box of the batch (pre-activation upper bound at most 0) outputs exactly 0, and so do
 its column of every generator, its centre and its radii: the next layer's products skip those columns. On the
-published network's sub-boxes 85-95 % of the generator's neurons are dead in a box, and a tenth to four
-fifths of them in every box of a batch.
+published network's sub-boxes most of the generator's neurons are dead in a box, and many in every box of a
+batch (bench/README.md, "Figures behind the engine's defaults").
 
-Generators may be float32 (``dtype``), where matrix products run 2-3x faster; centres, bounds and everything
+Generators may be float32 (``dtype``), where matrix products are faster; centres, bounds and everything
 else are float64. Rounding is accounted for, not ignored: each box carries an error radius ``ε`` ``(B, n)``
 (float64) such that the true set lies in ``{c + G^T e} + [-ε, ε]`` with ``G`` read as the exact values of its
 entries. With ``ρ >= sum_r |G_r|`` the generators' radius and ``u`` their unit roundoff (``2^-24`` in float32):
@@ -30,8 +30,8 @@ entries. With ``ρ >= sum_r |G_r|`` the generators' radius and ``u`` their unit 
 
 Float64 rounding (relative 1e-16) is covered by the outward margin every returned bound gets, as elsewhere.
 The price is the worst-case ``γ``: ``|W| ε`` grows faster than the zonotope's own radius, whose rows cancel, so
-on the published network's small sub-boxes the float32 pass's deepest pre-activation bounds are up to ~2 % of
-their width looser than the float64 pass's (more splits: +0.2 % on 24 cells); the pass runs about 1.2x faster.
+the float32 pass's deepest pre-activation bounds are a little looser than the float64 pass's (a few more
+splits), for a faster pass (bench/README.md).
 """
 
 from __future__ import annotations
@@ -164,11 +164,11 @@ def propagate_zonotope(
 
     The input generators are stored generator-first, ``(n_in, B, n)``; the error generators are ragged
     (`_Errors`): each box has one row per unstable neuron so far, so a layer costs as many rows as the boxes
-    use, not the batch's largest count for every box (a padded block measured 1.6x the rows on the
-    published network). A ReLU's new error terms are kept as (value, neuron, box) triples and enter the
+    use, not the batch's largest count for every box (a padded block costs more rows: bench/README.md). A
+    ReLU's new error terms are kept as (value, neuron, box) triples and enter the
     next layer as rows of its weight matrix scaled by ``μ`` (a gather, not a product with a mostly-zero row).
 
-    ``dtype`` is the generators' type: ``np.float64``, or ``np.float32``, whose products run 2-3x faster (its
+    ``dtype`` is the generators' type: ``np.float64``, or ``np.float32``, whose products are faster (its
     rounding is accounted for in the bounds, see the module docstring; branch and bound uses it).
     ``interval=False`` skips the interval pass (`ZonotopePass.interval` is then None): on small boxes it
     rarely tightens a bound, and its two float64 products per layer cost as much as the zonotope's centre and

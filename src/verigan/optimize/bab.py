@@ -14,8 +14,9 @@ and ``converged`` means ``bound - value <= tol``, never otherwise. A problem sto
 spent ``max_splits`` bisections, or when its pool is empty.
 
 What a sub-box learnt is handed to its children: its bound and its linear bound (CROWN's, valid on the whole
-sub-box) bound them too, and a child those already prune is never bounded itself (about 12% of children on
-the published network); and the α-CROWN slope search of each child starts from its parent's best slopes.
+sub-box) bound them too, and a child those already prune is never bounded itself; and the α-CROWN slope
+search of each child starts from its parent's best slopes. (How much each choice here saves: bench/README.md,
+"Figures behind the engine's defaults".)
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array
     by `maximize` itself).
 
     ``"mixed"`` adds the two sensitivities as shares of their box's total, so each counts as much: on the
-    published network it spent 4-5% fewer splits than attribution alone and halved the bounds left more than
-    1e-2 from their best value at the default budget (256 and 96 cells).
+    published network it spends fewer splits than attribution alone and leaves fewer bounds far from their
+    best value (figures: bench/README.md).
     """
     if rule in ("sensitivity", "mixed"):
         if smear is None:
@@ -55,10 +56,9 @@ def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array
 
 
 SPLITS_PER_ROUND = 4
-"""Sub-boxes each problem bisects per round by default (`maximize`). On a band of 128 published-network cells
-(paired runs): 1.2x faster than pure best-first (1) for 3 % more splits (fewer rounds, and calls whose
-sub-boxes share more dead neurons), converged share 94.9 % against 95.3 %; on the 24 worst bounds of the
-table the same gaps in 0.7x the time. 2: 1.15x faster than 1; 8: no faster than 4, more splits."""
+"""Sub-boxes each problem bisects per round by default (`maximize`): fewer rounds than pure best-first (1),
+and calls whose sub-boxes share more dead neurons, for a few more splits; measured the fastest of 1, 2, 4 and 8
+on the published network (bench/README.md)."""
 
 ASCENT_STEPS = 40
 """Steps of `maximize`'s projected gradient ascent for problems that stop short of tol."""
@@ -200,17 +200,15 @@ def maximize(
             ReluVal), ``"mixed"`` (both, as shares of their box's total; `branching_score`) or ``"widest"``
             (largest width relative to the problem's box). Mixed measured best on the published network.
         alpha_steps: steps of optimisation of the backward pass's lower slopes per sub-box (α-CROWN; 0 is
-            CROWN's adaptive slopes). 5 doubled the bounds converged at the default budget on the published
-            network at about the same time per cell.
+            CROWN's adaptive slopes): more bounds converge at the same budget, at about the same time per cell.
         batch_size: sub-boxes per bound call. The compiled kernel bounds each sub-box on its own, so only the
-            calls' overhead depends on it, not the results (128, 1024 and 4096 measured the same time on the
-            published network).
+            calls' overhead depends on it, not the results (nor, measured, the time).
         max_active: problems in flight at once.
         splits_per_round: sub-boxes each problem bisects per round; ``None`` fills the batch
             (``batch_size // (2 * active problems)``, at least 1). A fixed number makes every problem's
             search independent of which other problems run beside it; 1 is pure best-first, which measured
-            1.9x faster than filling the batch on the published network (same converged share), and
-            `SPLITS_PER_ROUND` (the default) faster again.
+            faster than filling the batch on the published network (same converged share), and
+            `SPLITS_PER_ROUND` (the default) faster again (figures: bench/README.md).
         on_finish: called with the `OptimizeResult` of each group of problems as they finish.
 
     Returns:

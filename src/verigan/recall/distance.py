@@ -42,7 +42,7 @@ from verigan.networks.network import Network
 
 _EPS = np.finfo(np.float64).eps
 BOXES_PER_CALL = 32
-"""Sub-boxes per bound call, sorted by size: small calls of similar boxes measured fastest (32 vs 128: 1.2x)."""
+"""Sub-boxes per bound call, sorted by size: small calls of similar boxes measured fastest (bench/README.md)."""
 _UPPER_SLACK = 1e-10
 """Relative and absolute slack added to evaluated distances, covering the float64 evaluation error of G."""
 
@@ -194,7 +194,8 @@ def _default_bounds(generator: Network, linear_bounds, objective_upper, projecti
 
     enclose = linear_bounds or (lambda lo, hi: shared(lo, hi).linear_bounds())
     if objective_upper is None and projection:
-        # CROWN's adaptive slopes: optimising them (α-CROWN) saved 8% of the splits here at 1.4x the cost
+        # CROWN's adaptive slopes: optimising them (α-CROWN) saves a few splits here at a higher cost per box
+        # (bench/README.md)
         objective_upper = lambda lo, hi, c: shared(lo, hi).objective_bound(c, alpha_steps=0)  # noqa: E731
     return enclose, objective_upper
 
