@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from tests._float32 import assert_close_to_exact
 from tests._nets import random_network
 from verigan import InputError, ProblemError
 from verigan.networks import Network
@@ -32,7 +33,7 @@ def test_float32_evaluation_is_float32_and_close(rng):
     x = rng.normal(size=(10, 4))
     y32 = net.evaluate(x, dtype=np.float32)
     assert y32.dtype == np.float32
-    np.testing.assert_allclose(y32, net.evaluate(x), atol=1e-5)
+    assert_close_to_exact(y32, net, x, np.float32)
 
 
 def test_batched_shapes(rng):

@@ -1,3 +1,4 @@
+import dataclasses
 import io
 import warnings
 
@@ -7,6 +8,7 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from tests._float32 import assert_close_to_exact, evaluation_error_bound
 from tests._nets import random_network
 from tests._shared import published
 from verigan import InputError
@@ -64,8 +66,10 @@ def test_round_trip_keeps_transforms_and_domain(rng, tmp_path, dtype):
         for a, b in zip(rounded, back.weights, strict=True):
             np.testing.assert_array_equal(a, b)
     x = rng.normal(0, 3, size=(200, 3))
-    tol = 0 if dtype == "float64" else 1e-5
-    np.testing.assert_allclose(back.evaluate(x), net.evaluate(x), rtol=0, atol=tol)
+    if dtype == "float64":
+        np.testing.assert_array_equal(back.evaluate(x), net.evaluate(x))
+    else:  # only the weights and transforms are rounded: within the float32 bound, which counts that and more
+        assert_close_to_exact(back.evaluate(x), net, x, np.float32)
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
@@ -75,16 +79,42 @@ def test_onnxruntime_agrees_with_evaluate(rng, tmp_path, dtype):
     x = rng.normal(0, 3, size=(500, 3))
     y = _run(tmp_path / "n.onnx", x, dtype)
     assert y.dtype == np.dtype(dtype)
-    np.testing.assert_allclose(y, net.evaluate(x, dtype=np.dtype(dtype)), rtol=0, atol=1e-6)
+    assert_close_to_exact(y, net, x, dtype)
+    assert_close_to_exact(net.evaluate(x, dtype=np.dtype(dtype)), net, x, dtype)
+
+
+def _tinytaxinet_float32(rng, tmp_path):
+    """TinyTaxiNet as its float32 ONNX file holds it, and float32 inputs (as float64 arrays)."""
+    save_onnx(load_nnet(published("TinyTaxiNet.nnet")), tmp_path / "t.onnx")
+    net = load_onnx(tmp_path / "t.onnx")
+    x = rng.uniform(-0.2, 1.2, size=(300, 128)).astype(np.float32).astype(np.float64)
+    return net, x
 
 
 def test_onnxruntime_agrees_on_tinytaxinet(rng, tmp_path):
-    net = load_nnet(published("TinyTaxiNet.nnet"))
-    save_onnx(net, tmp_path / "t.onnx")
-    x = rng.uniform(-0.2, 1.2, size=(300, 128))
-    np.testing.assert_allclose(
-        _run(tmp_path / "t.onnx", x, np.float32), net.evaluate(x, dtype=np.float32), rtol=0, atol=1e-6
-    )
+    """onnxruntime and numpy, each in float32, are within the forward error bound (tests/_float32.py) of the
+    exact value, whatever kernels the CPU runs (a fixed 1e-6 failed on an AMD EPYC: 7.8e-5 on outputs ≈ 20)."""
+    net, x = _tinytaxinet_float32(rng, tmp_path)
+    assert_close_to_exact(_run(tmp_path / "t.onnx", x, np.float32), net, x)
+    assert_close_to_exact(net.evaluate(x, dtype=np.float32), net, x)
+
+
+def test_float32_bound_on_tinytaxinet_is_small_and_catches_a_changed_weight(rng, tmp_path):
+    """The bound is far below the outputs (under 1 % of their mean magnitude), and a file with one weight
+    changed by a relative 1e-3 falls outside it: the comparison above can fail."""
+    net, x = _tinytaxinet_float32(rng, tmp_path)
+    bound = evaluation_error_bound(net, x)
+    assert np.all(bound.max(axis=0) < 0.01 * np.abs(net.evaluate(x)).mean(axis=0))
+    # The last layer's weight with the largest effect on the outputs at these inputs, times 1 + 1e-3.
+    assert not net.has_transforms
+    hidden = Network(net.weights[:-1], net.biases[:-1], domain=net.domain).evaluate(x)
+    last = net.weights[-1].copy()
+    i, j = np.unravel_index(np.argmax(np.abs(last) * np.maximum(hidden, 0).max(axis=0)), last.shape)
+    last[i, j] *= 1 + 1e-3
+    changed = dataclasses.replace(net, weights=(*net.weights[:-1], last))
+    save_onnx(changed, tmp_path / "changed.onnx")
+    with pytest.raises(AssertionError, match="beyond the forward error bound"):
+        assert_close_to_exact(_run(tmp_path / "changed.onnx", x, np.float32), net, x)
 
 
 def test_reads_what_pytorch_exports(rng, tmp_path):
