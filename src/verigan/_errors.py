@@ -26,3 +26,7 @@ class ProblemError(VeriganError):
 
 class StoreError(VeriganError):
     """A result file or store is corrupt or belongs to different settings."""
+
+
+class DependencyError(VeriganError):
+    """An optional dependency (a pip extra) that the feature asked for is not installed."""

@@ -7,6 +7,7 @@ every epoch (or chunk of steps), sample grids under ``samples/``, the exported n
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import platform
@@ -21,6 +22,7 @@ from verigan.learning.profiles import PROFILES
 
 
 def _common(f):
+    f = _needs_torch(f)
     f = click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="torch threads.")(f)
     f = click.option("--resume", is_flag=True, help="Continue from the checkpoint in --out.")(f)
     f = click.option("--seed", type=int, default=0, show_default=True, help="Seed of weights, batches, latents.")(f)
@@ -42,6 +44,19 @@ def _common(f):
         help="paper: Table I (GPU); cpu: scaled to a 2-core CPU; smoke: seconds, for tests.",
     )(f)
     return f
+
+
+def _needs_torch(f):
+    """Run ``f`` only where torch imports; otherwise one line saying how to get it (``--help`` still works)."""
+
+    @functools.wraps(f)
+    def command(*args, **kwargs):
+        from verigan.networks.torch import require_torch
+
+        require_torch("verigan train")
+        return f(*args, **kwargs)
+
+    return command
 
 
 @click.group()

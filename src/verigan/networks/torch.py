@@ -1,7 +1,8 @@
 """PyTorch bridge: `Network` <-> ``torch.nn.Sequential`` of Linear and ReLU, and ``.pt`` files.
 
-The only module of ``networks`` that imports torch (lazily, inside the functions), so reading NNet or ONNX
-never loads it.
+The only module of ``networks`` that imports torch (lazily, inside the functions, through `require_torch`),
+so reading NNet or ONNX never loads it, and ``pip install verigan`` works without it (torch comes with the
+``verigan[train]`` extra).
 
 `to_torch` folds the input and output transforms into the first and last Linear (`Network.fused`), so the
 module is a plain ``Linear, ReLU, ..., Linear`` stack. A domain becomes, by default, a leading
@@ -22,15 +23,25 @@ from pathlib import Path
 
 import numpy as np
 
-from verigan._errors import InputError
+from verigan._errors import DependencyError, InputError
 from verigan.networks.compose import clip_layer, clipping_domain
 from verigan.networks.network import Network
 
 DTYPES = ("float32", "float64")
+INSTALL_HINT = "pip install 'verigan[train]'"
+
+
+def require_torch(what: str):
+    """The ``torch`` module, or a `DependencyError` saying that ``what`` needs PyTorch and how to get it."""
+    try:
+        import torch
+    except ImportError:
+        raise DependencyError(f"{what} needs PyTorch: {INSTALL_HINT}") from None
+    return torch
 
 
 def _torch_dtype(dtype: str):
-    import torch
+    torch = require_torch("a PyTorch network")
 
     if dtype not in DTYPES:
         raise InputError(f"dtype must be one of {', '.join(DTYPES)}, not {dtype!r}")
@@ -48,7 +59,7 @@ def to_torch(network: Network, *, dtype: str = "float64", clip_domain: bool = Tr
     Returns:
         The module, in eval mode, taking ``(N, n_in)`` and giving ``(N, n_out)``.
     """
-    import torch
+    torch = require_torch("to_torch")
     from torch import nn
 
     tdtype = _torch_dtype(dtype)
@@ -150,7 +161,7 @@ def from_torch(module, *, source=None) -> Network:
 
 
 def _float64():
-    import torch
+    torch = require_torch("a PyTorch network")
 
     return torch.float64
 
@@ -160,7 +171,7 @@ _SAFE = ("Sequential", "Linear", "ReLU", "Flatten", "Identity")
 
 def save_pt(network: Network, path, *, dtype: str = "float64", clip_domain: bool = True) -> None:
     """Save `to_torch` (``network``) with ``torch.save``; `load_pt` reads it back."""
-    import torch
+    torch = require_torch(f"{path}: writing a .pt file")
 
     module = to_torch(network, dtype=dtype, clip_domain=clip_domain)
     try:
@@ -180,12 +191,12 @@ def load_pt(path) -> Network:
     """
     import pickle
 
-    import torch
-    from torch import nn
-
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file")
+    torch = require_torch(f"{path}: reading a .pt file")
+    from torch import nn
+
     safe = [getattr(nn, name) for name in _SAFE]
     try:
         with torch.serialization.safe_globals(safe):
