@@ -1,4 +1,5 @@
-"""Independent jobs in worker processes, the one way verigan uses more than one core."""
+"""Independent jobs in worker processes (`in_processes`) or on a Ray cluster (`on_ray`): the one way verigan uses
+more than one core, with one contract for both (``fn`` over jobs, results yielded as ``(k, result)``)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,10 @@ import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
 
+from verigan._errors import DependencyError, InputError, VeriganError
+
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+RAY_RETRIES = 3
 
 
 def in_processes(fn: Callable, jobs: Sequence, workers: int) -> Iterator[tuple[int, object]]:
@@ -48,3 +52,92 @@ def _exit_with_parent() -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="verigan-parent-watch", daemon=True).start()
+
+
+class _Shared:
+    """Stands, in a job sent to Ray, for the ``index``-th object that every job holds (sent once)."""
+
+    def __init__(self, index: int):
+        self.index = index
+
+
+def _ray_job(fn: Callable, job, *shared):
+    """On a Ray worker: the job with its shared objects put back in, then ``fn``."""
+    if isinstance(job, tuple):
+        job = tuple(shared[a.index] if isinstance(a, _Shared) else a for a in job)
+    return fn(job)
+
+
+def on_ray(fn: Callable, jobs: Sequence, address: str) -> Iterator[tuple[int, object]]:
+    """`in_processes` on a Ray cluster: yield ``(k, fn(jobs[k]))`` as jobs finish.
+
+    ``address`` is what ``ray.init`` takes: ``"local"`` starts a cluster on this machine for this run,
+    ``"auto"`` joins the one ``ray start --head`` started here (or ``RAY_ADDRESS``), ``HOST:PORT`` a head
+    node's GCS address, ``ray://HOST:10001`` a cluster through Ray Client. A process already connected to
+    Ray (``ray.init`` before) keeps its connection. Objects that every job (a tuple) holds, such as the
+    network, are put in the object store once. A job whose worker dies (killed, out of memory, node lost) is
+    run again, up to `RAY_RETRIES` times; the jobs are pure, so the results do not change. An error raised
+    by ``fn`` itself is raised here, as itself.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise DependencyError(
+            "--ray needs Ray: pip install 'verigan[ray]'", hint="or use --workers N on one machine"
+        ) from None
+    if not jobs:
+        return
+    _check_address(address)
+    if not ray.is_initialized():
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except (ConnectionError, ValueError) as e:
+            raise InputError(f"--ray {address}: cannot connect to a Ray cluster ({_first_line(e)})") from None
+    first = jobs[0]
+    shared = []
+    if isinstance(first, tuple) and all(isinstance(j, tuple) and len(j) == len(first) for j in jobs):
+        shared = [i for i, a in enumerate(first) if all(j[i] is a for j in jobs)]
+    refs = [ray.put(first[i]) for i in shared]
+    slot = {i: _Shared(n) for n, i in enumerate(shared)}
+    remote = ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False)(_ray_job)
+    pending = {}
+    for k, job in enumerate(jobs):
+        sent = tuple(slot.get(i, a) for i, a in enumerate(job)) if shared else job
+        pending[remote.remote(fn, sent, *refs)] = k
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            k = pending.pop(ref)
+            try:
+                result = ray.get(ref)
+            except ray.exceptions.RayTaskError as e:
+                if isinstance(e.cause, Exception):
+                    raise e.cause from None
+                raise
+            except ray.exceptions.RayError as e:  # the worker or its node died on every try
+                raise VeriganError(
+                    f"--ray {address}: job {k} failed {RAY_RETRIES + 1} times on the cluster ({_first_line(e)})",
+                    hint="finished work is kept: rerun to resume",
+                ) from None
+            yield k, result
+
+
+def _check_address(address: str) -> None:
+    """Refuse, in seconds rather than after Ray's minutes of retries, an address that is malformed or where
+    nothing answers."""
+    if address in ("local", "auto"):
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--ray {address}: expected local, auto, HOST:PORT or ray://HOST:PORT")
+    import socket
+
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
+    except OSError as e:
+        raise InputError(f"--ray {address}: no Ray cluster answers there ({e.strerror or e})") from None
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__

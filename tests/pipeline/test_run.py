@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from tests.pipeline._fixtures import write_problem
-from verigan._errors import InputError, ProblemError
+from verigan._errors import DependencyError, InputError, ProblemError
 from verigan.optimize import control_bounds
 from verigan.pipeline import load_problem, run
 from verigan.pipeline.run import cells, load_networks
@@ -87,21 +87,12 @@ def test_workers_give_identical_results(tmp_path):
     _same(_bounds(tmp_path / "one"), _bounds(tmp_path / "two"))
 
 
-def test_ray_gives_identical_results(tmp_path):
-    pytest.importorskip("ray", reason="Ray is not installed (pip install 'verigan[ray]')")
-    problem = load_problem(write_problem(tmp_path / "p", grid=(2, 4)))
-    run(problem, tmp_path / "one")
-    run(problem, tmp_path / "ray", ray_address="local")
-    _same(_bounds(tmp_path / "one"), _bounds(tmp_path / "ray"))
-
-
 def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch):
-    if "ray" not in sys.modules:
-        monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    else:
-        pytest.skip("Ray is installed")
+    """Where Ray is not installed (or, here, made unimportable), --ray says how to get it (Ray itself:
+    tests/test_ray.py)."""
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError, installed or not
     problem = load_problem(write_problem(tmp_path / "p"))
-    with pytest.raises(InputError, match=r"--ray needs Ray"):
+    with pytest.raises(DependencyError, match=r"--ray needs Ray: pip install 'verigan\[ray\]'"):
         run(problem, tmp_path / "out", ray_address="local")
 
 

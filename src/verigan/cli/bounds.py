@@ -74,6 +74,24 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
     }
 
 
+def _chunk_job(args):
+    network, lower, upper, engine = args
+    from verigan.optimize import control_bounds
+
+    return control_bounds(network, lower, upper, chunk=len(lower), **engine)
+
+
+def _on_ray(net, lo, hi, engine, chunk, address, progress) -> None:
+    """`control_bounds` of consecutive chunks of ``chunk`` cells as Ray tasks: the chunks `control_bounds` takes
+    in one process, each an independent search, so the results are identical."""
+    from verigan._parallel import on_ray
+
+    spans = [np.arange(a, min(a + chunk, len(lo))) for a in range(0, len(lo), chunk)]
+    jobs = [(net, lo[sp], hi[sp], engine) for sp in spans]
+    for k, part in on_ray(_chunk_job, jobs, address):
+        progress(spans[k], part)
+
+
 def _check_options(*, out: Path, **values) -> None:
     """One line per bad option, before any file is read: finite numbers and ranges that make sense; the
     folder of ``--out`` is created."""
@@ -170,6 +188,14 @@ def _show(value) -> str:
     help="Cells per independent search, the same for any --workers [default: an eighth of the selected cells, "
     "at most 256].",
 )
+@click.option(
+    "--ray",
+    "ray_address",
+    default=None,
+    metavar="ADDRESS",
+    help="Compute the chunks on a Ray cluster instead (same results): local (start one here), auto (the one "
+    "`ray start --head` started), HOST:PORT or ray://HOST:10001. Needs pip install 'verigan[ray]'.",
+)
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="bounds.npz")
 def cli(
     network,
@@ -193,6 +219,7 @@ def cli(
     splits_per_round,
     workers,
     chunk,
+    ray_address,
     out,
 ):
     """Certified per-cell control bounds [φ_min, φ_max] over a (p, θ) grid × latent box.
@@ -317,22 +344,20 @@ def cli(
                     save()
                     last_save[0] = time.monotonic()
 
+            engine = dict(
+                latent_bound=latent_bound,
+                tol=tol,
+                max_splits=max_splits,
+                branching=branching,
+                alpha_steps=alpha_steps,
+                batch_size=batch_size,
+                splits_per_round=splits_per_round,
+            )
             try:
-                control_bounds(
-                    net,
-                    lo,
-                    hi,
-                    latent_bound=latent_bound,
-                    tol=tol,
-                    max_splits=max_splits,
-                    branching=branching,
-                    alpha_steps=alpha_steps,
-                    batch_size=batch_size,
-                    splits_per_round=splits_per_round,
-                    progress=progress,
-                    workers=workers,
-                    chunk=chunk,
-                )
+                if ray_address is None:
+                    control_bounds(net, lo, hi, progress=progress, workers=workers, chunk=chunk, **engine)
+                else:
+                    _on_ray(net, lo, hi, engine, chunk, ray_address, progress)
             finally:
                 save()  # an interrupted run keeps every cell finished so far
         elapsed = time.monotonic() - start

@@ -40,7 +40,8 @@ from verigan.cli._options import progress_bar
     "ray_address",
     default=None,
     metavar="ADDRESS",
-    help='Run the bounds on Ray ("local" or an address).',
+    help="Compute the bounds on a Ray cluster instead (same results): local (start one here), auto (the one "
+    "`ray start --head` started), HOST:PORT or ray://HOST:10001. Needs pip install 'verigan[ray]'.",
 )
 def cli(
     config,

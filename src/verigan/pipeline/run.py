@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from verigan._errors import InputError, ProblemError, StoreError, VeriganError
-from verigan._parallel import in_processes
+from verigan._parallel import in_processes, on_ray
 from verigan.networks.network import Network
 from verigan.pipeline.problem import Problem, Settings, load_dynamics
 from verigan.pipeline.store import Store, key_of, write_bytes_atomic, write_npz_atomic
@@ -263,11 +263,13 @@ def compute_bounds(
         store.put(key, i, arrays)
         done[i] = arrays
 
-    if todo and ray_address is not None:
-        _ray_bounds(problem, control, lower, upper, todo, ray_address, finished, counter, n, progress)
-    elif todo and workers > 1:
+    if todo and (ray_address is not None or workers > 1):
         jobs = [(control, lower[sl], upper[sl], s, problem.latent_bound) for _, sl in todo]
-        for k, arrays in in_processes(_chunk_job, jobs, workers):
+        if ray_address is not None:
+            results = on_ray(_chunk_job, jobs, ray_address)
+        else:
+            results = in_processes(_chunk_job, jobs, workers)
+        for k, arrays in results:
             i, sl = todo[k]
             finished(i, arrays)
             counter[0] += sl.stop - sl.start
@@ -292,27 +294,6 @@ def compute_bounds(
         "reused_chunks": len(spans) - len(todo),
     }
     return arrays, info
-
-
-def _ray_bounds(problem, control, lower, upper, todo, address, finished, counter, n, progress):
-    try:
-        import ray
-    except ImportError:
-        raise InputError(
-            "--ray needs Ray: pip install 'verigan[ray]'", hint="or use --workers N on one machine"
-        ) from None
-    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    remote = ray.remote(chunk_bounds)
-    s = problem.settings
-    control_ref = ray.put(control)
-    refs = {remote.remote(control_ref, lower[sl], upper[sl], s, problem.latent_bound): (i, sl) for i, sl in todo}
-    while refs:
-        ready, _ = ray.wait(list(refs), num_returns=1)
-        for ref in ready:
-            i, sl = refs.pop(ref)
-            finished(i, ray.get(ref))
-            counter[0] += sl.stop - sl.start
-            progress("bounds", counter[0], n)
 
 
 def reachability(problem: Problem, table) -> dict:
