@@ -147,3 +147,4 @@ def test_bad_addresses_are_one_line_errors(cluster, tmp_path, rng, capsys):
     args = bounds_args(net, tmp_path / "b.npz", (2, 2), "--max-splits", "5", "--ray")
     one_line_error(capsys, [*args, f"127.0.0.1:{port}"], f"--ray 127.0.0.1:{port}: no Ray cluster answers there")
     one_line_error(capsys, [*args, "somewhere"], "--ray somewhere: expected local, auto, HOST:PORT")
+    one_line_error(capsys, ["run", "--ray", "ray://nowhere"], "--ray ray://nowhere: expected local, auto, HOST:PORT")

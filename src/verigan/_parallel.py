@@ -79,15 +79,9 @@ def on_ray(fn: Callable, jobs: Sequence, address: str) -> Iterator[tuple[int, ob
     run again, up to `RAY_RETRIES` times; the jobs are pure, so the results do not change. An error raised
     by ``fn`` itself is raised here, as itself.
     """
-    try:
-        import ray
-    except ImportError:
-        raise DependencyError(
-            "--ray needs Ray: pip install 'verigan[ray]'", hint="or use --workers N on one machine"
-        ) from None
+    ray = require_ray(address)
     if not jobs:
         return
-    _check_address(address)
     if not ray.is_initialized():
         try:
             ray.init(address=address, log_to_driver=False)
@@ -122,11 +116,18 @@ def on_ray(fn: Callable, jobs: Sequence, address: str) -> Iterator[tuple[int, ob
             yield k, result
 
 
-def _check_address(address: str) -> None:
-    """Refuse, in seconds rather than after Ray's minutes of retries, an address that is malformed or where
-    nothing answers."""
+def require_ray(address: str):
+    """The ``ray`` module, once ``address`` is known to be usable: a `DependencyError` where Ray is not
+    installed; an `InputError`, in seconds rather than after Ray's minutes of retries, for an address that
+    is malformed or where nothing answers. The CLI calls it before any work."""
+    try:
+        import ray
+    except ImportError:
+        raise DependencyError(
+            "--ray needs Ray: pip install 'verigan[ray]'", hint="or use --workers N on one machine"
+        ) from None
     if address in ("local", "auto"):
-        return
+        return ray
     host, _, port = address.removeprefix("ray://").rpartition(":")
     if not host or not port.isdigit():
         raise InputError(f"--ray {address}: expected local, auto, HOST:PORT or ray://HOST:PORT")
@@ -136,6 +137,7 @@ def _check_address(address: str) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
     except OSError as e:
         raise InputError(f"--ray {address}: no Ray cluster answers there ({e.strerror or e})") from None
+    return ray
 
 
 def _first_line(e: BaseException) -> str:

@@ -239,6 +239,10 @@ def cli(
         alpha_steps=alpha_steps, batch_size=batch_size, splits_per_round=splits_per_round, grid=grid,
         coeffs=coeffs, image_scale=image_scale, image_shift=image_shift, out=out,
     )  # fmt: skip
+    if ray_address is not None:
+        from verigan._parallel import require_ray
+
+        require_ray(ray_address)
     if (network is None) == (generator is None and controller is None):
         raise InputError("give either --network, or --generator and --controller")
     if network is None:

@@ -66,6 +66,10 @@ def cli(
     from verigan.pipeline import problem as pb
     from verigan.pipeline.run import run
 
+    if ray_address is not None:
+        from verigan._parallel import require_ray
+
+        require_ray(ray_address)
     problem = pb.load_problem(config) if config is not None else pb.embedded_problem()
     changes = {
         k: v
