@@ -11,7 +11,7 @@ import subprocess
 import pytest
 from matplotlib.figure import Figure
 
-from verigan.report.html import report_page
+from verigan.report.html import CAPTIONS, report_page
 
 SUMMARY = {
     "problem": "demo <&>",
@@ -60,6 +60,89 @@ def test_missing_headline_numbers_show_a_dash():
     }
     page = report_page(summary, {})
     assert "not converged" in page and "—" in page
+
+
+FULL = {
+    **SUMMARY,
+    "bounds": {"cells": 4096, "both_converged_share": 0.81234, "median_gap_deg": 0.00123456, "max_gap_deg": 12.3456},
+    "simulate": {
+        kind: {
+            "starts_p_m": [-8.0, 4.0],
+            "duration_s": 20.0,
+            "stayed_on_runway": 2,
+            "final_abs_p_m": [0.123, 4.1],
+            "final_p_m": [-0.123, 4.1 + shift],
+            "final_theta_deg": [1.04, -2.0],
+        }
+        for kind, shift in (("rendered", 0.0), ("generated", 0.5))
+    },
+    "settings": {
+        "grid": [4, 4],
+        "state_names": ["p", "theta"],
+        "state_lower": [-11.0, -30.0],
+        "state_upper": [11.0, 30.0],
+        "latent_bound": 0.8,
+        "safe_lower": [-10.0, -float("inf")],
+        "safe_upper": [10.0, float("inf")],
+        "initial_lower": [-10.0, -10.0],
+        "initial_upper": [10.0, 10.0],
+        "max_steps": 50,
+        "dynamics": "taxi",
+        "coeffs": [-0.74, -0.44],
+        "generator": {"file": "g.nnet", "nnet_normalization": "apply"},
+        "settings": {
+            "tol": 0.01,
+            "max_splits": 250,
+            "branching": "mixed",
+            "alpha_steps": 4,
+            "grid_exit": "clamp",
+            "recall_images": 500,
+            "recall_tol": 0.01,
+            "recall_max_splits": 60,
+            "r_max": 1.0,
+            "seed": 8,
+        },
+    },
+}
+
+
+def _text(page: str) -> str:
+    return re.sub(r"<[^>]+>", " ", page)
+
+
+def test_tables_read_as_tables_with_sensible_digits():
+    """No raw JSON (braces, quotes, long floats) anywhere; shares in percent, four significant digits; nested
+    settings and the networks as tables; the simulation summary as one row per start."""
+    page = report_page(FULL, {})
+    text = _text(page.split("</style>")[1])
+    assert not re.search(r"[{}\[\]\"]", text), re.findall(r".{30}[{}\[\]\"].{30}", text)
+    assert all(len(x.replace(".", "").lstrip("0")) <= 4 for x in re.findall(r"\d+\.\d+", text))  # 4 digits at most
+    assert "81.2%" in text and "0.001235" in text and "12.35" in text and "−0.74, −0.44" in text
+    assert "<th>both bounds within tol</th>" in page and "<th>median gap (°)</th>" in page
+    assert "<th>network</th><th>file</th><th>sha256</th>" in page and "<th>nnet normalization</th>" in page
+    sim = page.split("<h2>Simulations</h2>")[1].split("<h2>")[0]
+    rows = re.findall(r"<tr><td>(.*?)</td></tr>", sim)
+    assert [re.split(r"</td><td>", r) for r in rows] == [
+        ["−8", "−0.12", "1.04", "−0.12", "1.04", "0"],
+        ["4", "4.1", "−2", "4.6", "−2", "0.5"],
+    ]
+    assert "rendered images 2 of 2" in sim and "20 s" in sim
+
+
+def test_every_figure_names_its_method_and_settings():
+    titles = [*CAPTIONS]
+    page = report_page(FULL, {title: _figure("red") for title in titles})
+    captions = re.findall(r"<figcaption>(.*?)</figcaption>", page)
+    assert len(captions) == len(titles)
+    for title, caption in zip(titles, captions, strict=True):
+        assert 'class="how"' in caption and ("Method:" in caption or "Settings:" in caption), title
+    bounds = captions[titles.index("Control bounds")]
+    assert all(w in bounds for w in ("α-CROWN", "mixed branching", "gap of 0.01°", "250 bisections", "4 × 4 cells"))
+    assert "φ = −0.74·p̂ − 0.44·θ̂" in bounds and "[−0.8, 0.8]²" in bounds
+    recall = captions[titles.index("Recall curve")]
+    assert "500" in recall and "60 splits per image" in recall and "r_max = 1" in recall
+    assert "initial region p ∈ [−10, 10] m, θ ∈ [−10, 10]°" in captions[titles.index("P2: reachable sets")]
+    assert "starts p = −8, 4 m" in captions[titles.index("Closed-loop trajectories")]
 
 
 COUNT_IMAGES = (

@@ -628,6 +628,8 @@ def run(
                 "duration_s": SIM_DURATION,
                 "stayed_on_runway": int((np.abs(t.p).max(axis=1) <= 10.0).sum()),
                 "final_abs_p_m": [float(v) for v in np.abs(t.p[:, -1])],
+                "final_p_m": [float(v) for v in t.p[:, -1]],
+                "final_theta_deg": [float(v) for v in t.theta[:, -1]],
             }
             for name, t in runs.items()
         },
