@@ -16,14 +16,15 @@ from tests._cli import bounds_args
 from tests._nets import random_network
 from verigan.networks import save_nnet
 
-NO_TORCH = """
+BLOCK = """
 import sys
-class _NoTorch:
+class _Missing:
     def find_spec(self, name, path=None, target=None):
-        if name == "torch" or name.startswith("torch."):
-            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-sys.meta_path.insert(0, _NoTorch())
+        if name.split(".")[0] in {missing!r}:
+            raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+sys.meta_path.insert(0, _Missing())
 """
+NO_TORCH = BLOCK.format(missing=("torch",))
 CLI = NO_TORCH + "from verigan.cli.main import main\nsys.exit(main(sys.argv[1:]))\n"
 HINT = "needs PyTorch: pip install 'verigan[train]'"
 # Training is torch by design; everything else must import without it.
@@ -35,9 +36,11 @@ def _verigan(*argv, cwd=None):
 
 
 def test_every_module_but_training_imports_without_torch():
+    """Nor onnxruntime (only the tests use it: the `test` extra)."""
     names = [m.name for m in pkgutil.walk_packages(verigan.__path__, "verigan.") if m.name not in TORCH_MODULES]
     assert "verigan.cli.run" in names and "verigan.networks.torch" in names
-    code = NO_TORCH + "import importlib\nfor name in sys.argv[1:]:\n    importlib.import_module(name)\n"
+    code = BLOCK.format(missing=("torch", "onnxruntime"))
+    code += "import importlib\nfor name in sys.argv[1:]:\n    importlib.import_module(name)\n"
     run = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     check = NO_TORCH + "import importlib\nimportlib.import_module('verigan.learning.cgan')\n"
