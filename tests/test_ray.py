@@ -72,12 +72,16 @@ def test_run_on_ray_equals_one_process(cluster, problem, tmp_path):
     _same(_arrays(folder / "one" / "bounds.npz"), _arrays(tmp_path / "ray" / "bounds.npz"))
 
 
-def test_bounds_on_ray_from_another_process_equals_one_process(cluster, tmp_path, rng):
+@pytest.mark.parametrize("where", ["address", "local"])
+def test_bounds_on_ray_from_another_process_equals_one_process(cluster, tmp_path, rng, where):
+    """`verigan bounds --ray` joining the test's cluster by its address, and with `--ray local` starting a
+    cluster of its own."""
     net = tmp_path / "full.nnet"
     save_nnet(random_network(rng, [4, 10, 10, 2]), net)
     one, on_ray = tmp_path / "one.npz", tmp_path / "ray.npz"
     assert main(bounds_args(net, one, (4, 3), "--max-splits", "40", "--chunk", "3")) == 0
-    driver = _verigan(*bounds_args(net, on_ray, (4, 3), "--max-splits", "40", "--chunk", "3", "--ray", cluster))
+    address = cluster if where == "address" else "local"
+    driver = _verigan(*bounds_args(net, on_ray, (4, 3), "--max-splits", "40", "--chunk", "3", "--ray", address))
     _, err = driver.communicate(timeout=300)
     assert driver.returncode == 0, err
     _same(_arrays(one), _arrays(on_ray))
