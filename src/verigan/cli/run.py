@@ -40,7 +40,8 @@ from verigan.cli._options import progress_bar, workers_option
     "ray_address",
     default=None,
     metavar="ADDRESS",
-    help='Run the bounds on Ray ("local" or an address).',
+    help="Compute the bounds on a Ray cluster instead (same results): local (start one here), auto (the one "
+    "`ray start --head` started), HOST:PORT or ray://HOST:10001. Needs pip install 'verigan[ray]'.",
 )
 def cli(
     config,
@@ -65,6 +66,10 @@ def cli(
     from verigan.pipeline import problem as pb
     from verigan.pipeline.run import run
 
+    if ray_address is not None:
+        from verigan._parallel import require_ray
+
+        require_ray(ray_address)
     problem = pb.load_problem(config) if config is not None else pb.embedded_problem()
     changes = {
         k: v
