@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+from dataclasses import asdict
+
 import numpy as np
 
 from verigan.cli.main import main
@@ -19,6 +23,17 @@ def test_dataset_writes_the_paper_sampling(tmp_path, capsys):
     again = tmp_path / "again.h5"
     assert main(["dataset", "--n", "6", "--seed", "0", "--out", str(again)]) == 0
     np.testing.assert_array_equal(datasets.read_h5(again)[1], images)
+
+
+def test_dataset_names_the_renderer_parameters(tmp_path):
+    out, own = tmp_path / "d.h5", tmp_path / "own.h5"
+    assert main(["dataset", "--n", "2", "--seed", "0", "--out", str(out)]) == 0
+    assert datasets.read_renderer_sha256(out) == render.default_params_sha256()
+    params = tmp_path / "p.json"
+    params.write_text(json.dumps({**asdict(render.default_params()), "asphalt": 131.0}))
+    assert main(["dataset", "--n", "2", "--seed", "0", "--params", str(params), "--out", str(own)]) == 0
+    assert datasets.read_renderer_sha256(own) == hashlib.sha256(params.read_bytes()).hexdigest()
+    assert datasets.read_renderer_sha256(own) != render.default_params_sha256()
 
 
 def test_dataset_downtrack_option(tmp_path):

@@ -7,6 +7,7 @@ from tests.learning._data import synthetic, write_h5
 from verigan.cli.main import main
 from verigan.networks import load_nnet
 from verigan.networks.onnx import load_onnx
+from verigan.observations.render import default_params_sha256
 
 
 @pytest.fixture
@@ -28,6 +29,7 @@ def test_controller_gan_distill_chain(tmp_path, data_file):
     assert np.allclose(load_onnx(tmp_path / "c" / "controller.onnx").evaluate(x), controller.evaluate(x), atol=1e-4)
     record = json.loads((tmp_path / "c" / "record.json").read_text())
     assert record["seed"] == 0 and record["profile"] == "smoke" and record["data"]["n"] == 48
+    assert record["data"]["renderer_params_sha256"] is None  # synthetic data, not renders: nothing to name
     assert record["command"].startswith("verigan train controller ") and "--profile smoke" in record["command"]
     assert set(record["files"]) == {"controller.nnet", "controller.onnx"}
     assert record["code_version"]
@@ -98,3 +100,11 @@ def test_help_and_profiles_do_not_load_torch():
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
+
+
+def test_record_names_the_renderer_parameters_of_its_renders(tmp_path):
+    data = tmp_path / "renders.h5"
+    assert main(["dataset", "--n", "40", "--seed", "0", "--out", str(data)]) == 0
+    assert _train("controller", "--data", str(data), "--out", str(tmp_path / "c")) == 0
+    record = json.loads((tmp_path / "c" / "record.json").read_text())
+    assert record["data"]["renderer_params_sha256"] == default_params_sha256()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import click
@@ -73,5 +74,8 @@ def cli(n, seed, downtrack, p_range, theta_range, params_path, out):
     )
     with progress_bar(n, "rendering") as update:
         images = render.render(states, seed=np.random.default_rng(render_seed), params=params, progress=update)
-    datasets.write_h5(out, states, images)
+    sha = (
+        render.default_params_sha256() if params_path is None else hashlib.sha256(params_path.read_bytes()).hexdigest()
+    )
+    datasets.write_h5(out, states, images, renderer_sha256=sha)
     click.echo(f"wrote {out}: X_train {states.shape}, y_train {images.shape}")

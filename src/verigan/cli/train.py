@@ -240,6 +240,13 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def _data_record(path: Path, n: int) -> dict:
+    """The training file: path, sha256, size, and the renderer parameters it was rendered with (when it says)."""
+    from verigan.observations.datasets import read_renderer_sha256
+
+    return {"path": str(path), "sha256": _sha256(path), "n": n, "renderer_params_sha256": read_renderer_sha256(path)}
+
+
 def _write_record(folder: Path, *, stage, profile, config, seed, data, n_data, files, conventions, results):
     import torch
 
@@ -251,7 +258,7 @@ def _write_record(folder: Path, *, stage, profile, config, seed, data, n_data, f
         "profile": profile,
         "config": asdict(config),
         "seed": seed,
-        "data": None if data is None else {"path": str(data), "sha256": _sha256(Path(data)), "n": n_data},
+        "data": None if data is None else _data_record(Path(data), n_data),
         "code_version": code_version(),
         "verigan": verigan.__version__,
         "torch": torch.__version__,

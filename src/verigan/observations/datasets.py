@@ -171,9 +171,13 @@ def _orientation(path: Path, x: np.ndarray, y: np.ndarray) -> str:
     return both[0]
 
 
-def write_h5(path, states, images) -> None:
+RENDERER_ATTRIBUTE = "renderer_params_sha256"
+"""HDF5 file attribute: sha256 of the renderer parameter file the images were rendered with."""
+
+
+def write_h5(path, states, images, *, renderer_sha256: str | None = None) -> None:
     """Write states float64 (N, 3) (p m, θ deg, downtrack m) and images (N, 8, 16) as ``X_train`` /
-    ``y_train``."""
+    ``y_train``; ``renderer_sha256`` (renders only) goes in the file's `RENDERER_ATTRIBUTE`."""
     import h5py
 
     states = np.asarray(states, dtype=np.float64)
@@ -186,8 +190,22 @@ def write_h5(path, states, images) -> None:
         with h5py.File(path, "w") as f:
             f.create_dataset("X_train", data=states)
             f.create_dataset("y_train", data=images)
+            if renderer_sha256 is not None:
+                f.attrs[RENDERER_ATTRIBUTE] = renderer_sha256
     except OSError as e:
         raise InputError(f"{path}: cannot write ({e})") from None
+
+
+def read_renderer_sha256(path) -> str | None:
+    """The renderer parameters' sha256 a `write_h5` file names, or None (other files, e.g. VerifyGAN's)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get(RENDERER_ATTRIBUTE)
+    except OSError as e:
+        raise InputError(f"{path}: not an HDF5 file ({e})") from None
+    return None if value is None else str(value)
 
 
 def read_states_csv(path) -> np.ndarray:

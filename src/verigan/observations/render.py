@@ -25,6 +25,7 @@ a seed.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
@@ -213,6 +214,12 @@ def default_params() -> RendererParams:
     """The calibrated parameters shipped with verigan (``verigan/data/renderer_params.json``)."""
     text = resources.files("verigan").joinpath("data", PARAMS_RESOURCE).read_text()
     return RendererParams.from_dict(json.loads(text), source=f"verigan/data/{PARAMS_RESOURCE}")
+
+
+def default_params_sha256() -> str:
+    """sha256 of the shipped parameter file's bytes: what a render, and a network trained on renders, was made
+    with (`verigan dataset` stores it in the HDF5 file, `verigan train` in its record)."""
+    return hashlib.sha256(resources.files("verigan").joinpath("data", PARAMS_RESOURCE).read_bytes()).hexdigest()
 
 
 @dataclass(frozen=True)
