@@ -3,7 +3,8 @@ import pytest
 
 from verigan._errors import InputError
 from verigan.networks import PUBLISHED_INPUT_SCALE, load_nnet
-from verigan.networks.embedded import embedded_controller, embedded_generator, embedded_record
+from verigan.networks.embedded import NAMES, embedded_controller, embedded_generator, embedded_record
+from verigan.observations.render import default_params_sha256
 
 STATE_LOWER, STATE_UPPER = [-1, -1, -11, -30], [1, 1, 11, 30]
 
@@ -44,3 +45,15 @@ def test_bad_names_are_input_errors():
         embedded_generator("dcgan")
     with pytest.raises(InputError, match="controller"):
         embedded_record("gan")
+
+
+def test_shipped_networks_were_trained_on_the_current_renderer():
+    """Each shipped record names the renderer parameters its training renders were made with; a calibration
+    change (a new ``renderer_params.json``) makes this fail until the networks are retrained."""
+    current = default_params_sha256()
+    for name in NAMES:
+        trained_on = embedded_record(name)["renders"]["renderer_params"]["sha256"]
+        assert trained_on == current, (
+            f"{name} was trained on renders of renderer parameters {trained_on[:12]}..., the renderer's are now "
+            f"{current[:12]}...: retrain the shipped networks (README, 'Training your own networks')"
+        )
