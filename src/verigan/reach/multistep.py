@@ -1,0 +1,487 @@
+"""Beyond the paper: sub-cell successors and unrolled multi-step edges, refined where they change the answer.
+
+The paper's successor of a cell uses one steering interval [φ_min, φ_max] for the whole cell and snaps the
+successor box to the grid after every control step. Here the edges of the graph over the base grid's cells are
+``m`` control steps long (``steps``; 1 gives sub-cell successors alone):
+
+* a cell is split into 2^L × 2^L sub-cells (level L), each with its own certified steering bounds (from
+  ``bounds_fn``, intersected with its parent's: both are sound over the sub-cell);
+* each sub-cell's successor box (the corner rule, `verigan.reach.dynamics`) is *carried as a box*: its steering
+  bounds are computed over that box with a fresh latent box, and so on for ``m`` steps; only the box after
+  ``m`` steps is snapped to the cells it touches (the closed, clamped overlap rule of
+  `verigan.reach.successors`). A cell's successors are the union over its sub-cells.
+* A state leaving the runway at an intermediate step (an intermediate box with p < −10 or p > 10) is a
+  failure of the cell (P1): skipping those steps would be unsound.
+
+Why it is sound. Every state of a sub-cell under every latent code and steering in its bounds lies, after one
+step, in the corner-rule box (under the rule's monotonicity conditions, checked per box: a box breaking them is
+"unknown", i.e. may go anywhere and fails); every state in that box is steered within the bounds computed over
+it; by induction the state after ``m`` steps lies in the last box, so it lies in some cell that box touches. A
+sub-box's children are inside it in floating point too (the sub-cell edges are exact binary fractions of the
+cell and the corner rule is monotone in its box and its steering interval), so bounds computed for a parent's
+``k``-th box are sound for its children's ``k``-th boxes and are intersected with theirs. Intermediate boxes
+are widened outward by `INTERMEDIATE_MARGIN` before their steering bounds are computed, which covers the real
+(not only the floating-point) trajectories. The base edges (before any refinement) are the paper's one-step
+graph composed ``m`` times; a refined cell keeps the intersection of both answers, so refining never loses
+anything and ``steps = 1`` without refinement is the paper's graph exactly.
+
+`refine_edges` refines adaptively: cells of the P2 fixed point (the last reachable set), the cells on the P1
+frontier (inconclusive on-runway cells next to safe ones) and then the cells of the later P2 sets go one level
+deeper per round, a cell whose last refinement changed nothing is settled, until no cell is left or the time
+budget is spent. The verifier comes in as ``bounds_fn(lower, upper) -> (phi_min, phi_max)`` over (K, 2) state
+boxes (each with the latent box), so this module stays free of it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from verigan._errors import ProblemError
+from verigan._typing import Array, BoolArray, IntArray
+from verigan.reach import p1, p2
+from verigan.reach.cells import RUNWAY_HALF_WIDTH, ControlTable, Grid
+from verigan.reach.dynamics import SUBSTEPS, substep
+from verigan.reach.successors import GRID_EXITS, SuccessorGraph, from_table
+
+METHODS = ("paper", "subcell", "unrolled")
+"""``paper``: the paper's one-step graph; ``subcell``: one-step edges from refined sub-cells; ``unrolled``:
+``m``-step edges without snapping in between."""
+
+INTERMEDIATE_MARGIN = 1e-9
+"""Outward widening (m, degrees) of every intermediate box before its steering bounds are computed: covers the
+difference between the floating-point corner trajectories and exact arithmetic (tens of ulps) many times."""
+
+BoundsFn = Callable[[Array, Array], tuple[Array, Array]]
+
+
+@dataclass(frozen=True, eq=False)
+class Edges:
+    """``steps``-step successor sets of every cell of the base grid.
+
+    Attributes:
+        graph: the edges (``unknown``: may reach any cell; ``exits_p``/``exits_theta``: the last box reaches
+            past the grid).
+        may_fail: (C,) some state of the cell may fail within the edge before landing in a cell: it leaves
+            the runway at an intermediate step, its last box leaves the grid in p (or in θ with
+            ``grid_exit="fail"``), or its bounds are unusable. Landing on an off-runway cell is the graph's job.
+        level: (C,) the refinement level of each cell (−1: the composed paper graph, sub-cells 2^L × 2^L).
+        steps: control steps per edge.
+    """
+
+    graph: SuccessorGraph
+    may_fail: BoolArray
+    level: IntArray
+    steps: int
+
+
+@dataclass(frozen=True, eq=False)
+class Outcome:
+    """What `refine_edges` found.
+
+    Attributes:
+        edges: the final edges.
+        p1: the P1 verdict on them; p2: the reachable sets, entry t at control step ``steps · t``.
+        rounds: refinement rounds done; boxes: steering bounds asked of ``bounds_fn``.
+        history: per round (after it): (P2 fixed-point size or −1, P1 safe on-runway count, cells refined).
+        stopped: why the refinement stopped: "settled" (nothing left to refine) or "budget".
+    """
+
+    edges: Edges
+    p1: p1.P1Result
+    p2: p2.P2Result
+    rounds: int
+    boxes: int
+    history: list = field(default_factory=list)
+    stopped: str = "settled"
+
+
+def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[Array, Array, BoolArray]:
+    """The corner-rule box one control step later, for any box (not only cells); never raises.
+
+    The same floating-point operations as `verigan.reach.dynamics.successor_boxes` (so results are bit for bit
+    the same where both apply), but a box whose bounds are not finite, reach |φ| ≥ 90°, or whose corner
+    headings leave (−90°, 90°) during the step is marked invalid (NaN box) instead of stopping everything.
+
+    Returns:
+        next_lower, next_upper: (K, 2); valid: (K,).
+    """
+    valid = np.isfinite(phi_min) & np.isfinite(phi_max) & np.isfinite(lower).all(1) & np.isfinite(upper).all(1)
+    valid &= (np.abs(np.where(valid, phi_min, 0.0)) < 90.0) & (np.abs(np.where(valid, phi_max, 0.0)) < 90.0)
+    idx = np.flatnonzero(valid)
+    p_lo, t_lo = lower[idx, 0], lower[idx, 1]
+    p_hi, t_hi = upper[idx, 0], upper[idx, 1]
+    f_lo, f_hi = phi_min[idx], phi_max[idx]
+    worst = np.maximum(np.abs(t_lo), np.abs(t_hi))
+    for _ in range(SUBSTEPS):
+        p_lo, t_lo = substep(p_lo, t_lo, f_lo)
+        p_hi, t_hi = substep(p_hi, t_hi, f_hi)
+        worst = np.maximum(worst, np.maximum(np.abs(t_lo), np.abs(t_hi)))
+    ok = worst < 90.0
+    valid[idx[~ok]] = False
+    next_lower = np.full(lower.shape, np.nan)
+    next_upper = np.full(upper.shape, np.nan)
+    keep = idx[ok]
+    next_lower[keep] = np.stack([p_lo[ok], t_lo[ok]], axis=1)
+    next_upper[keep] = np.stack([p_hi[ok], t_hi[ok]], axis=1)
+    return next_lower, next_upper, valid
+
+
+def subcells(lower: Array, upper: Array, level: int) -> tuple[Array, Array]:
+    """Split each box (C, 2) into 2^level × 2^level equal sub-boxes: (C, 4^level, 2) lower and upper.
+
+    Sub-box ``a · 2^level + b`` is the a-th in p and the b-th in θ. Edges are the box's lower end plus its width
+    times an exact binary fraction, so neighbouring sub-boxes share their edges exactly, the outer edges are
+    the box's own, and a sub-box lies inside its parent one level up.
+    """
+    k = 1 << level
+    frac = np.arange(k + 1) / k
+    width = upper - lower
+    edges = lower[:, None, :] + width[:, None, :] * frac[None, :, None]  # (C, k + 1, 2)
+    edges[:, 0, :], edges[:, -1, :] = lower, upper
+    a, b = np.divmod(np.arange(k * k), k)
+    sub_lo = np.stack([edges[:, a, 0], edges[:, b, 1]], axis=2)
+    sub_hi = np.stack([edges[:, a + 1, 0], edges[:, b + 1, 1]], axis=2)
+    return sub_lo, sub_hi
+
+
+def parent_index(level: int) -> IntArray:
+    """(4^level,) the index, one level up, of the parent of each sub-box of `subcells` (level ≥ 1)."""
+    k = 1 << level
+    a, b = np.divmod(np.arange(k * k), k)
+    return (a // 2) * (k // 2) + b // 2
+
+
+def table_hull(grid: Grid, phi_min: Array, phi_max: Array, lower: Array, upper: Array) -> tuple[Array, Array]:
+    """Sound steering bounds of boxes from a per-cell table: the hull over the grid cells each box touches.
+
+    ``phi_min``/``phi_max`` are (n_p·n_θ,) in the grid's flat order. A box not inside the grid's domain gets
+    (−inf, inf); so does one touching a cell without bounds (NaN).
+    """
+    n = lower.shape[0]
+    out_lo, out_hi = np.full(n, -np.inf), np.full(n, np.inf)
+    dom_lo, dom_hi = grid.domain
+    finite = np.isfinite(lower).all(1) & np.isfinite(upper).all(1)
+    inside = np.flatnonzero(
+        finite
+        & (np.where(finite[:, None], lower, 0.0) >= dom_lo).all(1)
+        & (np.where(finite[:, None], upper, 0.0) <= dom_hi).all(1)
+    )
+    if inside.size == 0:
+        return out_lo, out_hi
+    r_lo, r_hi = grid.index_ranges(lower[inside], upper[inside])
+    tmin = phi_min.reshape(grid.shape)
+    tmax = phi_max.reshape(grid.shape)
+    lo_acc, hi_acc = np.full(inside.size, np.inf), np.full(inside.size, -np.inf)
+    span = r_hi - r_lo
+    for dp in range(int(span[:, 0].max()) + 1):
+        for dt in range(int(span[:, 1].max()) + 1):
+            m = (dp <= span[:, 0]) & (dt <= span[:, 1])
+            ip, it = r_lo[m, 0] + dp, r_lo[m, 1] + dt
+            lo_acc[m] = np.minimum(lo_acc[m], np.where(np.isnan(tmin[ip, it]), -np.inf, tmin[ip, it]))
+            hi_acc[m] = np.maximum(hi_acc[m], np.where(np.isnan(tmax[ip, it]), np.inf, tmax[ip, it]))
+    out_lo[inside], out_hi[inside] = lo_acc, hi_acc
+    return out_lo, out_hi
+
+
+def touched_cells(
+    grid: Grid, lower: Array, upper: Array, owner: IntArray, n_cells: int, *, grid_exit: str = "clamp"
+) -> tuple[sp.csr_array, BoolArray, BoolArray]:
+    """The union, per owner cell, of the grid cells the boxes touch (closed overlaps, clamped as the paper).
+
+    Arguments:
+        lower, upper: (K, 2) finite boxes; owner: (K,) the cell each box belongs to (< ``n_cells``).
+
+    Returns:
+        touched: (n_cells, n_p·n_θ) boolean CSR; exits_p, exits_theta: (n_cells,) some box of the owner reaches
+        past the grid's outer edges.
+    """
+    dom_lo, dom_hi = grid.domain
+    exits = (lower < dom_lo) | (upper > dom_hi)
+    keep = np.ones(lower.shape[0], dtype=bool)
+    if grid_exit == "fail":  # plain closed overlap: a box wholly past the grid touches nothing in that dimension
+        keep = ((upper >= dom_lo) & (lower <= dom_hi)).all(axis=1)
+    r_lo, r_hi = grid.index_ranges(lower[keep], upper[keep])
+    src = owner[keep]
+    n_p = np.maximum(r_hi[:, 0] - r_lo[:, 0] + 1, 0)
+    n_t = np.maximum(r_hi[:, 1] - r_lo[:, 1] + 1, 0)
+    counts = n_p * n_t
+    rows = np.repeat(src, counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    n_t_rep = np.repeat(n_t, counts)
+    ip = np.repeat(r_lo[:, 0], counts) + offset // n_t_rep
+    it = np.repeat(r_lo[:, 1], counts) + offset % n_t_rep
+    cols = ip * grid.shape[1] + it
+    data = np.ones(rows.size, dtype=bool)
+    touched = sp.csr_array((data, (rows, cols)), shape=(n_cells, grid.n_cells))
+    touched.sum_duplicates()
+    touched.data[:] = True
+    exits_p = np.bincount(owner[exits[:, 0]], minlength=n_cells) > 0
+    exits_theta = np.bincount(owner[exits[:, 1]], minlength=n_cells) > 0
+    return touched, exits_p, exits_theta
+
+
+def base_edges(table: ControlTable, steps: int, *, grid_exit: str = "clamp", margin: float = 0.0) -> Edges:
+    """The paper's one-step graph composed ``steps`` times (no refinement): the edges every cell starts from.
+
+    A cell may fail within the edge when a path of fewer than ``steps`` one-step edges from it (the empty path
+    included) reaches a cell that fails by itself (off the runway, unknown, or leaving the grid:
+    `verigan.reach.p1.failure_sources`); it may reach anywhere when such a path reaches an unknown cell, and its
+    last box leaves the grid when such a path reaches a cell whose box does.
+    """
+    if steps < 1:
+        raise ProblemError(f"steps per edge {steps}: must be ≥ 1")
+    one = from_table(table, grid_exit=grid_exit, margin=margin)
+    adjacency = one.matrix().astype(np.int64)
+    fail = p1.failure_sources(one, table.partition.off_runway())
+    unknown, ex_p, ex_t = one.unknown.copy(), one.exits_p.copy(), one.exits_theta.copy()
+    reach = adjacency
+    for _ in range(steps - 1):
+        fail = fail | ((adjacency @ fail.astype(np.int64)) > 0)
+        unknown = unknown | ((adjacency @ unknown.astype(np.int64)) > 0)
+        ex_p = ex_p | ((adjacency @ ex_p.astype(np.int64)) > 0)
+        ex_t = ex_t | ((adjacency @ ex_t.astype(np.int64)) > 0)
+        reach = reach @ adjacency
+        reach.data[:] = 1
+    graph = _graph(reach.astype(bool), unknown, ex_p, ex_t, grid_exit)
+    return Edges(graph, fail, np.full(graph.n_cells, -1, dtype=np.int64), steps)
+
+
+def _graph(matrix, unknown: BoolArray, exits_p: BoolArray, exits_theta: BoolArray, grid_exit: str) -> SuccessorGraph:
+    """A `SuccessorGraph` from a boolean (C, C) matrix; unknown rows list no successors (their flag says all)."""
+    m = sp.csr_array(matrix)
+    m.sort_indices()
+    counts = np.where(unknown, 0, np.diff(m.indptr))
+    indices = np.asarray(m.indices, dtype=np.int64)[~np.repeat(unknown, np.diff(m.indptr))]
+    indptr = np.zeros(m.shape[0] + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    return SuccessorGraph(indptr, indices, unknown.copy(), exits_p.copy(), exits_theta.copy(), grid_exit)
+
+
+def solve(edges: Edges, off_runway: BoolArray, initial: BoolArray, *, max_steps: int) -> tuple:
+    """P1 and P2 on ``steps``-step edges: (P1Result, P2Result); P2's entry t is at control step steps · t."""
+    r1 = p1.solve(edges.graph, off_runway | edges.may_fail)
+    r1 = p1.P1Result(r1.safe, r1.failing, off_runway.copy())
+    r2 = p2.solve(edges.graph, initial, max_steps=-(-max_steps // edges.steps))
+    return r1, r2
+
+
+def cell_edges(
+    grid: Grid,
+    table: ControlTable,
+    cells: IntArray,
+    level: int,
+    steps: int,
+    bounds_fn: BoundsFn,
+    *,
+    parents: dict | None = None,
+    grid_exit: str = "clamp",
+    margin: float = 0.0,
+) -> tuple[sp.csr_array, BoolArray, BoolArray, BoolArray, BoolArray, dict, int]:
+    """Unrolled ``steps``-step successors of some cells from their level-``level`` sub-cells.
+
+    Arguments:
+        cells: (S,) base-grid cells; level: sub-cells 2^level per side; steps: control steps per edge.
+        bounds_fn: steering bounds over (K, 2) state boxes (with the latent box), sound.
+        parents: cell -> list over k of (lo, hi) bounds of the sub-cells' k-th boxes one level up (or the
+            cell's own boxes at level 0), intersected into this level's.
+
+    Returns:
+        touched (S, C) boolean CSR, exits_p, exits_theta, may_fail, unknown ((S,) each), the bounds per cell
+        per k at this level (for the next level), and the number of boxes given to ``bounds_fn``.
+    """
+    s, per = cells.size, 1 << (2 * level)
+    part = table.partition
+    lo, hi = subcells(part.lower[cells], part.upper[cells], level)
+    lo, hi = lo.reshape(-1, 2), hi.reshape(-1, 2)
+    owner = np.repeat(np.arange(s), per)
+    phi_lo_t = np.repeat(table.phi_min[cells], per)
+    phi_hi_t = np.repeat(table.phi_max[cells], per)
+    up = parent_index(level) if level > 0 else None
+    asked = 0
+    mine: dict = {int(c): [] for c in cells}
+    valid = np.ones(lo.shape[0], dtype=bool)
+    fails = np.zeros(lo.shape[0], dtype=bool)
+    for k in range(steps):
+        if k == 0:
+            f_lo, f_hi = phi_lo_t, phi_hi_t
+            if level > 0:
+                g_lo, g_hi = bounds_fn(lo, hi)
+                asked += lo.shape[0]
+                f_lo, f_hi = np.fmax(f_lo, g_lo), np.fmin(f_hi, g_hi)
+        else:
+            f_lo, f_hi = table_hull(grid, table.phi_min, table.phi_max, lo, hi)
+            use = np.flatnonzero(valid)
+            g_lo, g_hi = np.full(lo.shape[0], np.nan), np.full(lo.shape[0], np.nan)
+            if use.size:
+                g_lo[use], g_hi[use] = bounds_fn(lo[use], hi[use])
+                asked += use.size
+            f_lo, f_hi = np.fmax(f_lo, g_lo), np.fmin(f_hi, g_hi)
+        if parents is not None:
+            pl = np.concatenate([parents[int(c)][k][0] for c in cells]).reshape(s, -1)
+            ph = np.concatenate([parents[int(c)][k][1] for c in cells]).reshape(s, -1)
+            if up is not None:
+                pl, ph = pl[:, up], ph[:, up]
+            f_lo, f_hi = np.fmax(f_lo, pl.ravel()), np.fmin(f_hi, ph.ravel())
+        bad = ~(f_lo <= f_hi)
+        if (bad & valid & np.isfinite(f_lo) & np.isfinite(f_hi)).any():
+            k_bad = int(np.flatnonzero(bad & valid)[0])
+            raise ProblemError(
+                f"steering bounds [{f_lo[k_bad]:g}, {f_hi[k_bad]:g}]° of the box p ∈ [{lo[k_bad, 0]:g}, "
+                f"{hi[k_bad, 0]:g}] m, θ ∈ [{lo[k_bad, 1]:g}, {hi[k_bad, 1]:g}]° are empty: some bound is unsound"
+            )
+        for j, c in enumerate(cells):
+            mine[int(c)].append((f_lo[j * per : (j + 1) * per].copy(), f_hi[j * per : (j + 1) * per].copy()))
+        n_lo, n_hi, ok = step_boxes(lo, hi, f_lo, f_hi)
+        valid &= ok
+        last = k == steps - 1
+        widen = margin if last else margin + INTERMEDIATE_MARGIN
+        n_lo, n_hi = n_lo - widen, n_hi + widen
+        if not last:
+            p_lo = np.where(valid, n_lo[:, 0], 0.0)
+            p_hi = np.where(valid, n_hi[:, 0], 0.0)
+            fails |= valid & ((p_lo < -RUNWAY_HALF_WIDTH) | (p_hi > RUNWAY_HALF_WIDTH))
+        lo, hi = np.where(valid[:, None], n_lo, lo), np.where(valid[:, None], n_hi, hi)
+    unknown = np.bincount(owner[~valid], minlength=s) > 0
+    may_fail = (np.bincount(owner[fails], minlength=s) > 0) | unknown
+    use = valid & ~unknown[owner]
+    touched, ex_p, ex_t = touched_cells(grid, lo[use], hi[use], owner[use], s, grid_exit=grid_exit)
+    may_fail |= ex_p | (ex_t if grid_exit == "fail" else False)
+    return touched, ex_p, ex_t, may_fail, unknown, mine, asked
+
+
+def refine_edges(
+    table: ControlTable,
+    bounds_fn: BoundsFn,
+    initial: BoolArray,
+    *,
+    steps: int = 1,
+    max_steps: int = 50,
+    max_level: int = 3,
+    grid_exit: str = "clamp",
+    margin: float = 0.0,
+    batch: int = 256,
+    budget: float | None = None,
+    clock: Callable[[], float] | None = None,
+    progress: Callable[[dict], None] | None = None,
+) -> Outcome:
+    """Adaptive sub-cell / unrolled refinement of the successor graph until it settles or the budget is spent.
+
+    Arguments:
+        table: control bounds on the unrefined base grid (the paper's table).
+        bounds_fn: sound steering bounds over (K, 2) state boxes with the latent box.
+        initial: (C,) the P2 initial cells (`verigan.reach.p2.initial_set`).
+        steps: control steps per edge (1: sub-cell successors, the ``subcell`` method).
+        max_steps: P2 horizon in control steps (so ⌈max_steps / steps⌉ edges).
+        max_level: deepest sub-cell level (2^max_level per side).
+        batch: at most this many cells refined per call of ``bounds_fn`` chain.
+        budget: seconds (by ``clock``) after which no new batch starts; None: no limit.
+        progress: called with a dict of figures after every batch.
+
+    Returns:
+        The `Outcome`.
+    """
+    if grid_exit not in GRID_EXITS:
+        raise ProblemError(f"grid_exit {grid_exit!r}: expected one of {', '.join(GRID_EXITS)}")
+    part = table.partition
+    grid = part.grid
+    if part.n_cells != grid.n_cells:
+        raise ProblemError("sub-cell and unrolled successors start from the unrefined grid")
+    if clock is None:
+        import time
+
+        clock = time.perf_counter
+    start = clock()
+    off = part.off_runway()
+    edges = base_edges(table, steps, grid_exit=grid_exit, margin=margin)
+    base_unknown = edges.graph.unknown.copy()
+    rows = edges.graph.matrix().tolil().rows
+    unknown, ex_p, ex_t = base_unknown.copy(), edges.graph.exits_p.copy(), edges.graph.exits_theta.copy()
+    may_fail, level = edges.may_fail.copy(), edges.level.copy()
+    if steps == 1:
+        level[:] = 0  # level 0 of one-step edges is the paper's graph itself
+    settled = np.zeros(part.n_cells, dtype=bool)
+    chains: dict = {}  # cell -> per step k, the (lo, hi) steering bounds of its sub-cells' k-th boxes
+    r1, r2 = solve(edges, off, initial, max_steps=max_steps)
+    history, rounds, asked, stopped = [], 0, 0, "settled"
+    while True:
+        open_ = ~settled & (level < max_level)
+        group = next((g for g in _candidates(r1, r2, off, grid) if (g & open_).any()), None)
+        if group is None:
+            break
+        if budget is not None and clock() - start >= budget:
+            stopped = "budget"
+            break
+        pick = np.flatnonzero(group & open_)
+        new_level = int(level[pick].min()) + 1
+        todo = pick[level[pick] == new_level - 1][:batch]
+        parents = None
+        if new_level > 0:
+            whole = [(table.phi_min[c : c + 1], table.phi_max[c : c + 1]) for c in todo]
+            parents = {int(c): chains.get(int(c), [whole[j]] + _unbounded(steps - 1)) for j, c in enumerate(todo)}
+        touched, e_p, e_t, fail, unk, mine, n = cell_edges(
+            grid, table, todo, new_level, steps, bounds_fn, parents=parents, grid_exit=grid_exit, margin=margin
+        )
+        asked += n
+        n_changed = 0
+        for j, c in enumerate(todo.tolist()):
+            level[c] = new_level
+            if unk[j]:
+                settled[c] = True  # no usable answer at this level: keep what the cell has
+                continue
+            chains[c] = mine[c]
+            row = touched.indices[touched.indptr[j] : touched.indptr[j + 1]].tolist()
+            new_row = row if unknown[c] else sorted(set(row) & set(rows[c]))
+            new_fail = bool(may_fail[c] and fail[j])
+            changed = bool(unknown[c]) or new_row != rows[c] or new_fail != may_fail[c]
+            rows[c] = new_row
+            if unknown[c]:
+                ex_p[c], ex_t[c] = e_p[j], e_t[j]
+            else:
+                ex_p[c], ex_t[c] = ex_p[c] and e_p[j], ex_t[c] and e_t[j]
+            unknown[c], may_fail[c] = False, new_fail
+            n_changed += changed
+            if not changed:
+                settled[c] = True  # refining changed nothing: leave it
+        edges = Edges(_graph(_from_rows(rows), unknown, ex_p, ex_t, grid_exit), may_fail.copy(), level.copy(), steps)
+        r1, r2 = solve(edges, off, initial, max_steps=max_steps)
+        rounds += 1
+        fixed = int(r2.reach[-1].sum()) if r2.converged_step >= 0 else -1
+        safe_on = int(r1.safe[~off].sum())
+        history.append((fixed, safe_on, int(todo.size)))
+        if progress is not None:
+            progress(
+                dict(round=rounds, level=new_level, cells=int(todo.size), changed=n_changed, boxes=asked,
+                     p2_cells=fixed, p2_step=int(r2.converged_step), p1_safe=safe_on, seconds=clock() - start)
+            )  # fmt: skip
+    return Outcome(edges, r1, r2, rounds, asked, history, stopped)
+
+
+def _unbounded(n: int) -> list:
+    return [(np.array([-np.inf]), np.array([np.inf]))] * n
+
+
+def _from_rows(rows) -> sp.csr_array:
+    counts = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+    indptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.fromiter((x for r in rows for x in r), dtype=np.int64, count=int(indptr[-1]))
+    n = len(rows)
+    return sp.csr_array((np.ones(indices.size, dtype=bool), indices, indptr), shape=(n, n))
+
+
+def _candidates(r1, r2, off: BoolArray, grid: Grid) -> list[BoolArray]:
+    """Groups of cells worth refining, most useful first: the last P2 set (the fixed point when converged),
+    the P1 frontier (inconclusive on-runway cells next to a safe one), then the earlier P2 sets, latest first."""
+    shape = grid.shape
+    safe = r1.safe.reshape(shape)
+    near = np.zeros(shape, dtype=bool)
+    padded = np.pad(safe, 1)
+    for dp in (-1, 0, 1):
+        for dt in (-1, 0, 1):
+            near |= padded[1 + dp : 1 + dp + shape[0], 1 + dt : 1 + dt + shape[1]]
+    frontier = (~safe & near).ravel() & ~off
+    return [r2.reach[-1], frontier, *(r2.reach[t] for t in range(r2.reach.shape[0] - 2, -1, -1))]

@@ -1,0 +1,172 @@
+"""Sub-cell and unrolled edges: the corner rule on any box, sub-cells, the composed paper graph, closed-loop
+simulations inside every reported set, and the successor sets against an exact (MILP) oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests._milp import SOLVER_TOL, milp_maximum
+from verigan.optimize import control_bounds
+from verigan.reach import multistep, p1, p2
+from verigan.reach.cells import ControlTable, Grid, Partition
+from verigan.reach.dynamics import successor_boxes
+from verigan.reach.successors import from_table
+
+from ._closedloop import simulate, steering_network
+from ._tables import grid, linear_table
+
+LATENT = 0.8
+
+
+def _engine(net):
+    def bounds_fn(lo, hi):
+        r = control_bounds(net, lo, hi, latent_bound=LATENT, tol=1e-4, max_splits=200)
+        return r.phi_min, r.phi_max
+
+    return bounds_fn
+
+
+def _oracle(net, widen=0.0):
+    """Steering bounds over each state box × the latent box from the MILP: the attained extremes (within
+    SOLVER_TOL of the exact ones), widened by ``widen`` (SOLVER_TOL makes them sound)."""
+
+    def bounds_fn(lo, hi):
+        out_lo, out_hi = np.empty(lo.shape[0]), np.empty(lo.shape[0])
+        for k in range(lo.shape[0]):
+            box_lo = np.concatenate([[-LATENT, -LATENT], lo[k]])
+            box_hi = np.concatenate([[LATENT, LATENT], hi[k]])
+            out_hi[k] = milp_maximum(net, box_lo, box_hi, np.array([1.0])) + widen
+            out_lo[k] = -milp_maximum(net, box_lo, box_hi, np.array([-1.0])) - widen
+        return out_lo, out_hi
+
+    return bounds_fn
+
+
+def _table(net, g: Grid) -> ControlTable:
+    part = Partition.from_grid(g)
+    lo, hi = _engine(net)(part.lower, part.upper)
+    n = part.n_cells
+    return ControlTable(part, lo, hi, np.zeros(n), np.zeros(n), np.ones(n, dtype=bool))
+
+
+def _cells_of(g: Grid, p, theta):
+    """Flat indices of the cell holding each state (clamped to the grid, as the overlap rule does)."""
+    ip = np.clip(np.searchsorted(g.p_edges, p, side="right") - 1, 0, g.shape[0] - 1)
+    it = np.clip(np.searchsorted(g.theta_edges, theta, side="right") - 1, 0, g.shape[1] - 1)
+    return ip * g.shape[1] + it
+
+
+def test_step_boxes_is_the_corner_rule_bit_for_bit_and_flags_what_it_cannot_bound():
+    g = grid()
+    t = linear_table(g, widen=2.0)
+    part = t.partition
+    lo, hi, ok = multistep.step_boxes(part.lower, part.upper, t.phi_min, t.phi_max)
+    ref_lo, ref_hi = successor_boxes(part.lower, part.upper, t.phi_min, t.phi_max)
+    assert ok.all() and np.array_equal(lo, ref_lo) and np.array_equal(hi, ref_hi)
+    phi_lo, phi_hi = t.phi_min.copy(), t.phi_max.copy()
+    phi_lo[0], phi_hi[1], phi_lo[2] = np.nan, 95.0, -89.9  # unknown; |φ| ≥ 90; turns past 90° within a step
+    lower, upper = part.lower.copy(), part.upper.copy()
+    lower[2, 1] = -85.0
+    lo, hi, ok = multistep.step_boxes(lower, upper, phi_lo, phi_hi)
+    assert ok.tolist()[:3] == [False, False, False] and ok[3:].all()
+    assert np.isnan(lo[:3]).all() and np.isfinite(lo[3:]).all()
+
+
+def test_subcells_tile_the_cell_exactly_and_nest_in_their_parents():
+    lower, upper = np.array([[-11.0, -30.0], [0.1, 0.3]]), np.array([[-10.828125, -29.53125], [0.7, 1.1]])
+    for level in (1, 2, 3):
+        lo, hi = multistep.subcells(lower, upper, level)
+        k = 1 << level
+        assert lo.shape == (2, k * k, 2)
+        assert np.allclose(np.prod(hi - lo, axis=2).sum(axis=1), np.prod(upper - lower, axis=1))
+        assert (lo.min(axis=1) == lower).all() and (hi.max(axis=1) == upper).all()
+        up_lo, up_hi = multistep.subcells(lower, upper, level - 1)
+        parent = multistep.parent_index(level)
+        assert (up_lo[:, parent] <= lo).all() and (hi <= up_hi[:, parent]).all()
+
+
+@pytest.mark.parametrize("steps", [2, 3])
+def test_the_composed_paper_graph_gives_the_papers_sets_every_m_steps_and_the_same_p1(steps):
+    g = grid(theta=(-30.0, 30.0, 24))
+    t = linear_table(g, widen=1.5)
+    off = t.partition.off_runway()
+    one = from_table(t)
+    init = p2.initial_set(t.partition, [-10.0, -10.0], [10.0, 10.0])
+    paper1, paper2 = p1.solve(one, off), p2.solve(one, init, max_steps=60)
+    same1 = multistep.base_edges(t, 1)
+    assert np.array_equal(same1.graph.indptr, one.indptr) and np.array_equal(same1.graph.indices, one.indices)
+    edges = multistep.base_edges(t, steps)
+    r1, r2 = multistep.solve(edges, off, init, max_steps=60)
+    assert np.array_equal(r1.safe, paper1.safe) and 0 < r1.safe.sum() < (~off).sum()
+    for k in range(r2.reach.shape[0]):
+        assert np.array_equal(r2.reach[k], paper2.reach[min(k * steps, paper2.reach.shape[0] - 1)])
+
+
+@pytest.mark.parametrize(("steps", "max_level"), [(1, 2), (2, 1), (3, 1)])
+def test_closed_loops_stay_in_the_reported_sets_and_on_the_runway_from_safe_cells(rng, steps, max_level):
+    net = steering_network(rng)
+    g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
+    t = _table(net, g)
+    part = t.partition
+    init = p2.initial_set(part, [-10.0, -10.0], [10.0, 10.0])
+    out = multistep.refine_edges(t, _engine(net), init, steps=steps, max_level=max_level, max_steps=40)
+    assert out.rounds > 0 and out.stopped == "settled"
+    paper = multistep.solve(multistep.base_edges(t, steps), part.off_runway(), init, max_steps=40)
+    assert out.p2.reach[-1].sum() < paper[1].reach[-1].sum()  # it does buy something on this net
+    assert out.p1.safe.sum() >= paper[0].safe.sum()
+    reach, safe = out.p2.reach, out.p1.safe
+    for adversarial in (False, True):
+        # many states per cell: the whole grid for P1, the initial region for P2
+        n = 30 * part.n_cells
+        p0, t0 = rng.uniform(-11.0, 11.0, n), rng.uniform(-30.0, 30.0, n)
+        ps, ts = simulate(net, p0, t0, 30, LATENT, rng, adversarial=adversarial)
+        start = _cells_of(g, p0, t0)
+        from_safe = safe[start]
+        assert from_safe.any()
+        assert (np.abs(ps[:, from_safe]) <= 10.0).all()
+        inside = (np.abs(p0) <= 10.0) & (np.abs(t0) <= 10.0)
+        for k in range(1, 30 // steps + 1):
+            sets = reach[min(k, reach.shape[0] - 1)]
+            cells = _cells_of(g, ps[k * steps, inside], ts[k * steps, inside])
+            assert sets[cells].all(), (adversarial, k)
+
+
+@pytest.mark.parametrize(("steps", "level"), [(1, 1), (2, 0), (2, 1), (3, 0)])
+def test_successor_sets_hold_the_exact_ones_and_every_sampled_state(rng, steps, level):
+    net = steering_network(rng, hidden=6)
+    g = grid(p=(-11.0, 11.0, 8), theta=(-30.0, 30.0, 8))
+    t = _table(net, g)
+    cells = np.array([27, 28, 35, 36, 44])
+    parents = None
+    if level > 0:
+        parents = {
+            int(c): [(t.phi_min[c : c + 1], t.phi_max[c : c + 1])] + multistep._unbounded(steps - 1) for c in cells
+        }
+    asked = []
+
+    def engine(lo, hi):
+        out = _engine(net)(lo, hi)
+        asked.append((lo, hi, out))
+        return out
+
+    got = multistep.cell_edges(g, t, cells, level, steps, engine, parents=parents)
+    # the engine's bounds on every box it was asked about lie outside the attained extremes
+    for lo, hi, (b_lo, b_hi) in asked:
+        x_lo, x_hi = _oracle(net)(lo, hi)
+        assert (b_lo <= x_lo).all() and (x_hi <= b_hi).all()
+    # the exact successor sets (attained steering ranges) are inside the reported ones
+    exact = multistep.cell_edges(g, t, cells, level, steps, _oracle(net), parents=parents)
+    got_rows, exact_rows = got[0].toarray(), exact[0].toarray()
+    assert (exact_rows <= got_rows).all() and not got[4].any() and not exact[4].any()
+    # every sampled closed loop lands in the oracle's sound sets (widened by the solver's tolerance) and ours
+    sound = multistep.cell_edges(g, t, cells, level, steps, _oracle(net, SOLVER_TOL), parents=parents)[0].toarray()
+    part = t.partition
+    n = 400
+    for j, c in enumerate(cells):
+        p0 = rng.uniform(part.lower[c, 0], part.upper[c, 0], n)
+        t0 = rng.uniform(part.lower[c, 1], part.upper[c, 1], n)
+        for adversarial in (False, True):
+            ps, ts = simulate(net, p0, t0, steps, LATENT, rng, adversarial=adversarial)
+            landed = _cells_of(g, ps[-1], ts[-1])
+            assert sound[j, landed].all() and got_rows[j, landed].all()
