@@ -1,14 +1,18 @@
-"""``verigan reach``: closed-loop reachability from a bounds table: the P1 safe map and the P2 reachable sets.
+"""``verigan reach``: closed-loop reachability: the P1 safe map and the P2 reachable sets.
 
-Reads the per-cell control bounds written by ``verigan bounds``, builds the successor graph (the paper's
-corner rule and closed, clamped overlaps), and writes ``--out`` (.npz) with the figures beside it
-(``<stem>_safe.png/.pdf``, ``<stem>_p2.png/.pdf``). ``--refine N`` re-verifies inconclusive cells in 2 × 2
-sub-cells for N rounds with the network (beyond the paper).
+Reads the per-cell control bounds written by ``verigan bounds`` (``--bounds``), or computes them from the
+network (``--network`` with ``--grid``; stored chunk by chunk as they finish, so a killed run loses nothing),
+builds the successor graph and writes ``--out`` (.npz) with the figures beside it (``<stem>_safe.png/.pdf``,
+``<stem>_p2.png/.pdf``). ``--method paper`` is the paper's graph (the corner rule on each cell, closed and
+clamped overlaps); ``subcell`` and ``unrolled`` refine it with the network (`verigan.reach.multistep`).
+``--refine N`` re-verifies inconclusive cells in 2 × 2 sub-cells for N rounds (P1 only, paper graph).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -18,6 +22,7 @@ import numpy as np
 
 from verigan._errors import InputError, ProblemError
 from verigan.cli._options import load_network, network_conventions, require_finite, write_npz
+METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS (not imported: --help stays light)
 
 PAPER_COEFFS = (-0.74, -0.44)
 
@@ -26,9 +31,9 @@ PAPER_COEFFS = (-0.74, -0.44)
 @click.option(
     "--bounds",
     "bounds_path",
-    required=True,
+    default=None,
     type=click.Path(path_type=Path),
-    help="Per-cell control bounds (.npz from `verigan bounds`).",
+    help="Per-cell control bounds (.npz from `verigan bounds`); without it they are computed from --network.",
 )
 @click.option(
     "--out",
@@ -116,6 +121,63 @@ PAPER_COEFFS = (-0.74, -0.44)
     default=None,
     help="Split at most this many cells per round, largest successor boxes first (default: all).",
 )
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default=None,
+    help="paper: the paper's graph; subcell: successors of certified sub-cells; unrolled: --steps-per-edge "
+    "control steps per edge without snapping [default: paper with --bounds, unrolled with --network alone].",
+)
+@click.option(
+    "--steps-per-edge",
+    type=click.IntRange(min=1),
+    default=None,
+    help="unrolled: control steps per graph edge [default: 2].",
+)
+@click.option(
+    "--budget",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="subcell/unrolled: seconds of refinement after which no new batch of cells starts (default: none).",
+)
+@click.option(
+    "--max-level",
+    type=click.IntRange(min=0, max=6),
+    default=2,
+    show_default=True,
+    help="subcell/unrolled: finest sub-cells, 2^L × 2^L per cell.",
+)
+@click.option(
+    "--batch",
+    type=click.IntRange(min=1),
+    default=256,
+    show_default=True,
+    help="subcell/unrolled: cells refined per batch.",
+)
+@click.option(
+    "--grid",
+    "grid_shape",
+    nargs=2,
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N_P N_THETA",
+    help="With --network and no --bounds: the grid (as `verigan bounds`).",
+)
+@click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="LO HI")
+@click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="LO HI")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Processes for the network's bounds [default: the cores this process may use].",
+)
+@click.option(
+    "--store",
+    "store_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Folder of finished bounds (resumable) [default: <out stem>_store beside --out].",
+)
 @network_conventions
 def cli(
     bounds_path,
@@ -133,26 +195,91 @@ def cli(
     tol,
     max_splits,
     max_cells,
+    method,
+    steps_per_edge,
+    budget,
+    max_level,
+    batch,
+    grid_shape,
+    p_range,
+    theta_range,
+    workers,
+    store_dir,
     nnet_normalization,
     input_scale,
 ):
-    """Closed-loop reachability: P1 safe map and P2 reachable sets."""
-    from verigan.reach import p1, p2, successors
-    from verigan.reach.cells import load_bounds
+    """Closed-loop reachability: P1 safe map and P2 reachable sets.
 
+    \b
+    From a bounds table (the paper's graph):
+      verigan reach --bounds bounds.npz --out reach.npz
+    From the network, two control steps per edge:
+      verigan reach --network FULL.nnet --nnet-normalization ignore
+        --input-scale 1 1 6.366468343804353 17.248858791583547 --coeffs -0.74 -0.44 --latent-bound 0.8
+        --grid 128 128 --method unrolled --steps-per-edge 2 --workers 2 --out reach.npz
+    """
     if out.suffix != ".npz":
         raise InputError(f"--out {out}: expected a .npz path")
-    if out.resolve() == bounds_path.resolve():
+    if bounds_path is None and network_path is None:
+        raise InputError("give --bounds (a table from `verigan bounds`) or --network (computes one)")
+    if bounds_path is not None and out.resolve() == bounds_path.resolve():
         raise InputError(f"--out {out}: would overwrite --bounds")
+    if method is None:
+        method = "paper" if bounds_path is not None else "unrolled"
+    if steps_per_edge is None:
+        steps_per_edge = 2 if method == "unrolled" else 1
+    if steps_per_edge != 1 and method != "unrolled":
+        raise InputError(f"--steps-per-edge {steps_per_edge}: only --method unrolled takes more than one step")
+    if method != "paper" and network_path is None:
+        raise InputError(f"--method {method} needs --network (it bounds sub-cells and boxes with it)")
+    if method != "paper" and refine:
+        raise InputError("--refine goes with --method paper (subcell and unrolled refine by themselves)")
+    if bounds_path is None and grid_shape is None:
+        raise InputError("--network without --bounds needs --grid N_P N_THETA")
+    if bounds_path is not None and grid_shape is not None:
+        raise InputError("--grid goes with --network alone (a --bounds table has its own grid)")
+    require_finite(p_range=p_range, theta_range=theta_range)
+    if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
+        raise InputError(f"--p-range {p_range[0]:g} {p_range[1]:g} --theta-range {theta_range[0]:g} "
+                         f"{theta_range[1]:g}: each lower end must be below its upper end")  # fmt: skip
+    if workers is None:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if refine and network_path is None:
         raise InputError("--refine needs --network (the full network whose control bounds are refined)")
     if np.isnan([*init_p, *init_theta]).any():
         raise InputError("--init-p and --init-theta must be numbers, not NaN")
     require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound, tol=tol)
-    if refine and not (latent_bound > 0 and tol > 0):
-        raise InputError(f"--refine needs --latent-bound > 0 and --tol > 0, got {latent_bound} and {tol}")
-    bounds = load_bounds(bounds_path)
-    grid, table = bounds.grid, bounds.table
+    if (refine or network_path is not None) and not (latent_bound > 0 and tol > 0):
+        raise InputError(f"--network needs --latent-bound > 0 and --tol > 0, got {latent_bound} and {tol}")
+    bounds_fn = None
+    if network_path is not None and (method != "paper" or bounds_path is None):
+        bounds_fn = _stored_bounds(
+            network_path, nnet_normalization, input_scale, coeffs, latent_bound, tol, max_splits, workers,
+            store_dir or out.with_name(f"{out.stem}_store"),
+        )  # fmt: skip
+    try:
+        _reach(locals())
+    finally:
+        if bounds_fn is not None:
+            bounds_fn.close()
+
+
+def _reach(a: dict) -> None:
+    """The body of `cli` (its arguments by name), so that the worker pool is always closed."""
+    from verigan.reach import p1, p2, successors
+    from verigan.reach.cells import load_bounds
+
+    bounds_path, network_path, bounds_fn, method, out = (
+        a["bounds_path"], a["network_path"], a["bounds_fn"], a["method"], a["out"]
+    )  # fmt: skip
+    init_p, init_theta, grid_exit, margin, max_steps = (
+        a["init_p"], a["init_theta"], a["grid_exit"], a["margin"], a["max_steps"]
+    )  # fmt: skip
+    if bounds_path is not None:
+        bounds = load_bounds(bounds_path)
+        grid, table = bounds.grid, bounds.table
+    else:
+        grid, table = _table_from_network(bounds_fn, a["grid_shape"], a["p_range"], a["theta_range"])
     part = table.partition
     (p_lo, t_lo), (p_hi, t_hi) = grid.domain
     if init_p[1] < p_lo or init_p[0] > p_hi or init_theta[1] < t_lo or init_theta[0] > t_hi:
@@ -165,7 +292,7 @@ def cli(
     try:
         graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
     except ProblemError as e:
-        raise ProblemError(f"{bounds_path}: {e}", hint=e.hint) from None
+        raise ProblemError(f"{bounds_path or network_path}: {e}", hint=e.hint) from None
     r1 = p1.solve(graph, part.off_runway())
     t_p1 = time.perf_counter() - start
     start = time.perf_counter()
@@ -188,11 +315,21 @@ def cli(
         max_steps=np.int64(max_steps),
         grid_exit=np.str_(grid_exit),
         margin=np.float64(margin),
-        bounds_file=np.str_(str(bounds_path)),
-        bounds_sha256=np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest()),
+        method=np.str_("paper"),
+        steps_per_edge=np.int64(1),
+        times=np.arange(r2.reach.shape[0], dtype=np.int64),
     )
+    if bounds_path is not None:
+        results["bounds_file"] = np.str_(str(bounds_path))
+        results["bounds_sha256"] = np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest())
+    else:
+        results.update(phi_min=table.phi_min.reshape(grid.shape), phi_max=table.phi_max.reshape(grid.shape))
+    if network_path is not None:
+        results["network_file"] = np.str_(str(network_path))
+        results["network_sha256"] = np.str_(hashlib.sha256(network_path.read_bytes()).hexdigest())
     on = ~r1.off_runway
-    click.echo(f"bounds      {bounds_path}  grid {grid.shape[0]} x {grid.shape[1]}  ({graph.n_edges} edges)")
+    source = bounds_path if bounds_path is not None else f"{network_path} (computed)"
+    click.echo(f"bounds      {source}  grid {grid.shape[0]} x {grid.shape[1]}  ({graph.n_edges} edges)")
     click.echo(
         f"P1          {int(r1.safe.sum())} of {int(on.sum())} on-runway cells certified safe "
         f"({100 * r1.safe[on].mean():.1f}%)  [{t_p1:.2f} s]"
@@ -214,7 +351,13 @@ def cli(
         click.echo(
             f"note: the reachable sets reach cells without bounds from step {int(np.argmax(r2.reached_unknown))}"
         )
+    if method != "paper":
+        results.update(_multistep(a, table, init, results))
 
+    refine, coeffs, latent_bound, tol, max_splits, max_cells = (
+        a["refine"], a["coeffs"], a["latent_bound"], a["tol"], a["max_splits"], a["max_cells"]
+    )  # fmt: skip
+    nnet_normalization, input_scale = a["nnet_normalization"], a["input_scale"]
     if refine:
         results.update(
             _refine(
@@ -236,8 +379,131 @@ def cli(
 
     write_npz(out, results)
     click.echo(f"wrote {out}")
-    if figures:
+    if a["figures"]:
         _figures(out, results)
+
+
+def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent_bound, tol, max_splits, workers,
+                   store_dir):  # fmt: skip
+    """The network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
+    from verigan.pipeline.box_bounds import StoredBounds
+    from verigan.pipeline.store import Store
+
+    net = load_network(network_path, nnet_normalization, input_scale)
+    if net.n_inputs != 4:
+        raise InputError(f"{network_path}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
+    if net.n_outputs == 2:
+        net = net.then_affine(np.array([coeffs]))
+    elif net.n_outputs != 1:
+        raise InputError(f"{network_path}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    identity = {
+        "network_sha256": hashlib.sha256(network_path.read_bytes()).hexdigest(),
+        "nnet_normalization": nnet_normalization,
+        "input_scale": list(input_scale) if input_scale else None,
+        "coeffs": list(coeffs) if net.n_outputs == 1 else None,
+    }
+    engine = {"latent_bound": latent_bound, "tol": tol, "max_splits": max_splits}
+    return StoredBounds(net, identity, engine, Store(store_dir), workers=workers)
+
+
+def _table_from_network(bounds_fn, grid_shape, p_range, theta_range):
+    """The per-cell control table of the grid, from the network (stored; a rerun finds finished chunks)."""
+    from verigan.reach.cells import ControlTable, Grid, Partition
+
+    n_p, n_t = grid_shape
+    grid = Grid(np.linspace(p_range[0], p_range[1], n_p + 1), np.linspace(theta_range[0], theta_range[1], n_t + 1))
+    part = Partition.from_grid(grid)
+    start = time.perf_counter()
+    phi_min, phi_max = _with_bar(bounds_fn, "bounds", part.n_cells, part.lower, part.upper)
+    click.echo(
+        f"bounds      {part.n_cells} cells: {bounds_fn.found} stored, computed the rest in "
+        f"{time.perf_counter() - start:.1f} s",
+        err=True,
+    )
+    n = part.n_cells
+    table = ControlTable(part, phi_min, phi_max, np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, dtype=bool))
+    return grid, table
+
+
+def _with_bar(bounds_fn, label, total, lower, upper):
+    from verigan.cli._options import progress_bar
+
+    with progress_bar() as bar:
+        task = bar.add_task(label, total=total)
+        bounds_fn.progress = lambda k: bar.advance(task, k)
+        try:
+            return bounds_fn(lower, upper)
+        finally:
+            bounds_fn.progress = None
+
+
+def _multistep(a: dict, table, init, paper: dict) -> dict:
+    """``--method subcell|unrolled``: `verigan.reach.multistep.refine_edges`, its figures beside the paper's."""
+    from verigan.reach import multistep
+
+    method, steps, bounds_fn = a["method"], a["steps_per_edge"], a["bounds_fn"]
+    grid = table.partition.grid
+    on = ~paper["off_runway"].ravel()
+    paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
+    start = time.perf_counter()
+
+    def progress(d):
+        click.echo(
+            f"refine      round {d['round']}: {d['cells']} cells to level {d['level']} ({d['changed']} changed), "
+            f"{d['boxes']} boxes; P2 {d['p2_cells']} cells, P1 {d['p1_safe']} safe  [{d['seconds']:.0f} s]",
+            err=True,
+        )
+
+    out = multistep.refine_edges(
+        table, bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
+        grid_exit=a["grid_exit"], margin=a["margin"], batch=a["batch"], budget=a["budget"], progress=progress,
+    )  # fmt: skip
+    seconds = time.perf_counter() - start
+    r1, r2 = out.p1, out.p2
+    shape = grid.shape
+    times = steps * np.arange(r2.reach.shape[0], dtype=np.int64)
+    conv = int(times[r2.converged_step]) if r2.converged_step >= 0 else -1
+    edge = f"{steps}-step edges" if steps > 1 else "one-step edges"
+    click.echo(
+        f"{method:11s} P1 {int(r1.safe[on].sum())} of {int(on.sum())} on-runway cells certified safe "
+        f"({100 * r1.safe[on].mean():.1f}%; paper {int(paper['safe'].ravel()[on].sum())})"
+    )
+    if r2.converged_step >= 0:
+        click.echo(
+            f"{method:11s} P2 fixed point over {edge}: converged at control step {conv} "
+            f"({int(r2.reach[-1].sum())} cells; paper {paper_fixed})"
+        )
+    else:
+        click.echo(f"{method:11s} P2 over {edge}: not converged within {a['max_steps']} control steps")
+    click.echo(
+        f"{method:11s} {out.rounds} rounds, {out.boxes} boxes bounded ({bounds_fn.computed} computed, "
+        f"{bounds_fn.found} stored), stopped: {out.stopped}  [{seconds:.1f} s]"
+    )
+    return dict(
+        paper_safe=paper["safe"],
+        paper_reach=paper["reach"],
+        paper_converged_step=paper["converged_step"],
+        safe=r1.safe.reshape(shape),
+        failing=r1.failing.reshape(shape),
+        reach=r2.reach.reshape((-1, *shape)),
+        times=times,
+        converged_step=np.int64(conv),
+        converged_edge=np.int64(r2.converged_step),
+        left_grid=r2.left_grid,
+        reached_unknown=r2.reached_unknown,
+        method=np.str_(method),
+        steps_per_edge=np.int64(steps),
+        level=out.edges.level.reshape(shape),
+        may_fail=out.edges.may_fail.reshape(shape),
+        refine_history=np.array(out.history, dtype=np.int64).reshape(-1, 3),
+        refine_rounds=np.int64(out.rounds),
+        refine_boxes=np.int64(out.boxes),
+        refine_stopped=np.str_(out.stopped),
+        refine_seconds=np.float64(seconds),
+        budget=np.float64(np.nan if a["budget"] is None else a["budget"]),
+        max_level=np.int64(a["max_level"]),
+        engine=np.str_(json.dumps({"latent_bound": a["latent_bound"], "tol": a["tol"], "max_splits": a["max_splits"]})),
+    )
 
 
 def _figures(out: Path, results: dict) -> None:

@@ -1,0 +1,116 @@
+"""Certified steering bounds over arbitrary state boxes, stored as they finish and computed on a worker pool.
+
+`StoredBounds` is the ``bounds_fn`` that `verigan.reach.multistep.refine_edges` asks for: (K, 2) state boxes
+(p m, θ deg) in, (φ_min, φ_max) out (degrees, over each box × the latent box). Boxes go in consecutive chunks
+of `CHUNK`; each chunk's result is stored (`verigan.pipeline.store`) under the sha256 of the network, the
+engine settings and the chunk's boxes, as soon as it finishes, so a killed run loses at most the chunks in
+flight and a rerun asks the engine only for what is missing. Every box's search is independent of the others
+(`verigan.optimize.control_bounds`), so the results depend neither on the workers nor on the chunking, and one
+pool of worker processes serves every call (spawning one per call would cost seconds each).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+from collections.abc import Callable
+
+import numpy as np
+
+from verigan.pipeline.store import Store, key_of
+
+CHUNK = 32
+"""Boxes per stored chunk (and per job of the pool)."""
+
+
+def _job(args):
+    network, lower, upper, engine = args
+    from verigan.optimize import control_bounds
+
+    r = control_bounds(network, lower, upper, workers=1, chunk=max(1, lower.shape[0]), **engine)
+    return r.phi_min, r.phi_max
+
+
+class StoredBounds:
+    """Callable ``(lower, upper) -> (phi_min, phi_max)`` over (K, 2) state boxes, stored chunk by chunk.
+
+    Arguments:
+        network: (z1, z2, p, θ) -> φ (degrees), one output.
+        identity: JSON-able description of the network (its sha256 and conventions), part of every key.
+        engine: keyword arguments of `verigan.optimize.control_bounds` (latent_bound, tol, max_splits, ...).
+        store: where chunks go; workers: processes (1: in this process).
+        progress: called with the number of boxes finished (computed or found) after each chunk.
+    """
+
+    def __init__(self, network, identity: dict, engine: dict, store: Store, *, workers: int = 1, progress=None):
+        self.network, self.engine, self.store, self.workers = network, dict(engine), store, workers
+        self.identity = {"what": "control bounds over state boxes", **identity, **self.engine}
+        self.progress: Callable[[int], None] | None = progress
+        self.computed = 0
+        self.found = 0
+        self._pool = None
+
+    def __call__(self, lower, upper):
+        lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        n = lower.shape[0]
+        phi_min, phi_max = np.full(n, np.nan), np.full(n, np.nan)
+        spans = [slice(a, min(a + CHUNK, n)) for a in range(0, n, CHUNK)]
+        todo = []
+        for sl in spans:
+            key = key_of(self.identity, lower[sl], upper[sl])
+            chunk = self.store.chunks(key).get(0)
+            if chunk is not None and chunk["phi_min"].shape == (sl.stop - sl.start,):
+                phi_min[sl], phi_max[sl] = chunk["phi_min"], chunk["phi_max"]
+                self.found += sl.stop - sl.start
+                self._tick(sl.stop - sl.start)
+            else:
+                todo.append((sl, key))
+        jobs = [(self.network, lower[sl], upper[sl], self.engine) for sl, _ in todo]
+        for k, (lo, hi) in self._run(jobs):
+            sl, key = todo[k]
+            phi_min[sl], phi_max[sl] = lo, hi
+            self.store.open(key, {**self.identity, "boxes": sl.stop - sl.start})
+            self.store.put(key, 0, {"phi_min": lo, "phi_max": hi, "lower": lower[sl], "upper": upper[sl]})
+            self.computed += sl.stop - sl.start
+            self._tick(sl.stop - sl.start)
+        return phi_min, phi_max
+
+    def _tick(self, n: int) -> None:
+        if self.progress is not None:
+            self.progress(n)
+
+    def _run(self, jobs):
+        if self.workers == 1 or len(jobs) <= 1:
+            for k, job in enumerate(jobs):
+                yield k, _job(job)
+            return
+        if self._pool is None:
+            import multiprocessing
+
+            from verigan._parallel import BLAS_THREADS, _exit_with_parent
+
+            for var in BLAS_THREADS:
+                os.environ.setdefault(var, "1")
+            self._pool = cf.ProcessPoolExecutor(
+                self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_exit_with_parent
+            )
+        futures = {self._pool.submit(_job, job): k for k, job in enumerate(jobs)}
+        try:
+            for fut in cf.as_completed(futures):
+                yield futures[fut], fut.result()
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+
+    def close(self) -> None:
+        """Stop the worker processes."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
