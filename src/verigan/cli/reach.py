@@ -22,6 +22,7 @@ import numpy as np
 
 from verigan._errors import InputError, ProblemError
 from verigan.cli._options import load_network, network_conventions, require_finite, write_npz
+
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS (not imported: --help stays light)
 
 PAPER_COEFFS = (-0.74, -0.44)
@@ -514,7 +515,11 @@ def _figures(out: Path, results: dict) -> None:
             results["p_edges"], results["theta_edges"], results["safe"], results["off_runway"]
         ),
         "p2": reach_figures.reachable_sets(
-            results["p_edges"], results["theta_edges"], results["reach"], int(results["converged_step"])
+            results["p_edges"],
+            results["theta_edges"],
+            results["reach"],
+            int(results.get("converged_edge", results["converged_step"])),
+            steps_per_edge=int(results["steps_per_edge"]),
         ),
     }
     if "refined_lower" in results:

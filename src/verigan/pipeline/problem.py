@@ -29,6 +29,12 @@ The TOML file (paths relative to the file; every key optional unless said)::
     upper = [10.0, 10.0]
     max_steps = 50
 
+    [reach]                             # how P1/P2 are computed (`ReachSettings`)
+    method = "paper"                    # "paper", "subcell" or "unrolled" (verigan.reach.multistep)
+    steps_per_edge = 1                  # unrolled: control steps per graph edge (2 when not given)
+    budget = inf                        # seconds of sub-cell refinement
+    max_level = 2                       # finest sub-cells: 2^max_level per side
+
     [settings]                          # how hard to try (`Settings`); overridable from the command line
     tol = 0.01
     max_splits = 250
@@ -102,6 +108,23 @@ class Settings:
     seed: int = 8
 
 
+REACH_METHODS = ("paper", "subcell", "unrolled")
+
+
+@dataclass(frozen=True)
+class ReachSettings:
+    """How the successor graph is built: the paper's, or refined with the network (`verigan.reach.multistep`).
+
+    ``steps_per_edge`` control steps per edge (unrolled only), ``budget`` seconds of refinement after which no
+    new batch of cells starts, ``max_level`` the finest sub-cells (2^max_level per side).
+    """
+
+    method: str = "paper"
+    steps_per_edge: int = 1
+    budget: float = math.inf
+    max_level: int = 2
+
+
 @dataclass(frozen=True)
 class Problem:
     """A closed-loop verification problem over a 2-D state (s1, s2) = e.g. (p m, θ deg).
@@ -140,6 +163,7 @@ class Problem:
     max_steps: int
     dynamics: str
     settings: Settings
+    reach: ReachSettings = ReachSettings()
 
     @property
     def taxi(self) -> bool:
@@ -197,11 +221,13 @@ _TOP = {
     "failure",
     "initial",
     "settings",
+    "reach",
 }
 _TABLES = {
     "state": {"names", "lower", "upper", "grid"},
     "failure": {"safe_lower", "safe_upper"},
     "initial": {"lower", "upper", "max_steps"},
+    "reach": {"method", "steps_per_edge", "budget", "max_level"},
 }
 _NETWORK_KEYS = {"file", "nnet_normalization", "input_scale"}
 
@@ -304,8 +330,27 @@ def load_problem(path) -> Problem:
         max_steps=max_steps,
         dynamics=dynamics,
         settings=settings_from(path, c.table(data, "settings")),
+        reach=_reach_settings(c, c.table(data, "reach"), dynamics),
     )
     return problem
+
+
+def _reach_settings(c: _Checker, table: dict, dynamics: str) -> ReachSettings:
+    method = table.get("method", "paper")
+    if method not in REACH_METHODS:
+        raise c.fail("reach.method", f"{method!r}: expected one of {', '.join(REACH_METHODS)}")
+    if method != "paper" and dynamics != TAXI:
+        raise c.fail("reach.method", f"{method!r} needs the taxi dynamics (it carries boxes through its steps)")
+    steps = c.integer(table, "reach.steps_per_edge", 2 if method == "unrolled" else 1)
+    if steps < 1 or (steps > 1 and method != "unrolled"):
+        raise c.fail("reach.steps_per_edge", f'{steps}: must be ≥ 1, and 1 unless method is "unrolled"')
+    budget = c.number(table, "reach.budget", math.inf)
+    if not budget >= 0:
+        raise c.fail("reach.budget", f"{budget}: must be ≥ 0 seconds")
+    max_level = c.integer(table, "reach.max_level", 2)
+    if not 0 <= max_level <= 6:
+        raise c.fail("reach.max_level", f"{max_level}: must be between 0 and 6")
+    return ReachSettings(method, steps, budget, max_level)
 
 
 def settings_from(path, table: dict, base: Settings | None = None) -> Settings:

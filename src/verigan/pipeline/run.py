@@ -337,6 +337,46 @@ def reachability(problem: Problem, table) -> dict:
     return {"graph": graph, "p1": r1, "p2": r2, "failure": failure, "unusable": unusable}
 
 
+def refined_reachability(problem: Problem, table, paper: dict, control, store, bounds_key, workers, progress) -> dict:
+    """P1 and P2 by `verigan.reach.multistep` (``problem.reach``): sub-cell or unrolled edges refined with the
+    network; the paper's verdicts stay beside them (``paper``) for the report's comparison."""
+    from verigan.pipeline.box_bounds import StoredBounds
+    from verigan.reach import multistep, p2
+
+    rs, s = problem.reach, problem.settings
+    steps = rs.steps_per_edge if rs.method == "unrolled" else 1
+    usable, _ = usable_table(table)
+    engine = {
+        "latent_bound": problem.latent_bound, "tol": s.tol, "max_splits": s.max_splits, "branching": s.branching,
+        "alpha_steps": s.alpha_steps, "batch_size": s.batch_size,
+    }  # fmt: skip
+    init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
+    with StoredBounds(control, {"bounds_key": bounds_key}, engine, store, workers=workers) as bounds_fn:
+        out = multistep.refine_edges(
+            usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
+            grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget,
+            progress=lambda d: progress("refine", d["round"], d["round"] + 1),
+        )  # fmt: skip
+        boxes = {"computed": bounds_fn.computed, "stored": bounds_fn.found}
+    safe_on = paper["p1"].safe[~paper["failure"]]
+    return {
+        **paper,
+        "graph": out.edges.graph,
+        "p1": out.p1,
+        "p2": out.p2,
+        "paper": {"p1": paper["p1"], "p2": paper["p2"]},
+        "refinement": {
+            "rounds": out.rounds,
+            "boxes": out.boxes,
+            "boxes_computed": boxes["computed"],
+            "stopped": out.stopped,
+            "paper_p1_safe_cells": int(safe_on.sum()),
+            "paper_p2_final_cells": int(paper["p2"].reach[-1].sum()),
+            "paper_p2_converged_step": int(paper["p2"].converged_step),
+        },
+    }
+
+
 def usable_table(table):
     """The table with cells the taxi's corner rule cannot use made unknown, and which those were.
 
@@ -566,6 +606,8 @@ def run(
 
     start = time.perf_counter()
     reach = reachability(problem, table)
+    if problem.reach.method != "paper":
+        reach = refined_reachability(problem, table, reach, nets.control, store, info["key"], workers, progress)
     timings["reach"] = time.perf_counter() - start
     r1, r2 = reach["p1"], reach["p2"]
     on = ~reach["failure"]
@@ -595,7 +637,8 @@ def run(
     elif "simulate" not in skipped:
         skipped["simulate"] = "simulate = false" if not s.simulate else "the controller does not give (p̂, θ̂)"
 
-    converged_step = int(r2.converged_step)
+    steps = problem.reach.steps_per_edge if problem.reach.method == "unrolled" else 1
+    converged_step = steps * int(r2.converged_step) if r2.converged_step >= 0 else -1
     gaps = np.concatenate([b["gap_min"], b["gap_max"]])
     known = np.isfinite(gaps)
     summary = {
@@ -608,6 +651,8 @@ def run(
             "p2_converged_step": converged_step if converged_step >= 0 else None,
             "p2_convergence_time_s": float(converged_step) if converged_step >= 0 else None,
             "p2_final_cells": int(r2.reach[-1].sum()),
+            "reach_method": problem.reach.method,
+            "steps_per_edge": steps,
             "r_max": s.r_max,
             "recall_certified_lower": None if recall is None else float(np.mean(recall["upper"] <= s.r_max)),
             "recall_certified_upper": None if recall is None else float(np.mean(recall["lower"] <= s.r_max)),
@@ -630,6 +675,9 @@ def run(
             "p2_steps": int(r2.reach.shape[0] - 1),
             "p2_left_grid": bool(r2.left_grid.any()),
             "p2_reached_unknown": bool(r2.reached_unknown.any()),
+            "method": problem.reach.method,
+            "steps_per_edge": steps,
+            **reach.get("refinement", {}),
         },
         "recall": None
         if recall is None
@@ -695,7 +743,11 @@ def _figures(problem, grid, table, reach, recall, runs) -> dict:
             grid.p_edges, grid.theta_edges, r1.safe.reshape(shape), reach["failure"].reshape(shape)
         ),
         "P2: reachable sets": rf.reachable_sets(
-            grid.p_edges, grid.theta_edges, r2.reach.reshape((-1, *shape)), int(r2.converged_step)
+            grid.p_edges,
+            grid.theta_edges,
+            r2.reach.reshape((-1, *shape)),
+            int(r2.converged_step),
+            steps_per_edge=problem.reach.steps_per_edge if problem.reach.method == "unrolled" else 1,
         ),
         "Control bounds": _bounds_figure(grid, table, problem),
     }

@@ -101,6 +101,7 @@ def report_page(summary: Mapping, figures: Mapping[str, Figure], *, captions: Ma
             f'<div class="what">{html.escape(what)}</div><div>{html.escape(detail)}</div></div>'
         )
     parts.append("</div>")
+    parts.append(_method_block(summary))
     for stage, why in (summary.get("skipped") or {}).items():
         parts.append(f'<p class="note">{html.escape(stage)} skipped: {html.escape(why)}</p>')
     parts.append("<h2>Figures</h2>")
@@ -134,6 +135,31 @@ def report_page(summary: Mapping, figures: Mapping[str, Figure], *, captions: Ma
         parts.append(f"<h2>Settings</h2>{_table(inner)}")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
+
+
+def _method_block(summary: Mapping) -> str:
+    """Which reachability method gave the guarantees and, beside the paper's on the same bounds, what it found."""
+    h, r = summary["headline"], summary.get("reach") or {}
+    method = h.get("reach_method", "paper")
+    steps = h.get("steps_per_edge", 1)
+    how = {
+        "paper": "the paper's successor graph (one steering interval per cell, snapped every step)",
+        "subcell": "sub-cell successors (each sub-cell with its own certified steering bounds)",
+        "unrolled": f"unrolled edges of {steps} control steps (boxes carried between snaps; P2's fixed point "
+        f"is over {steps}-step edges)",
+    }.get(method, method)
+    text = f'<p class="note">Reachability method: <b>{html.escape(method)}</b>, {html.escape(how)}.</p>'
+    if method == "paper" or "paper_p1_safe_cells" not in r:
+        return text
+    step = h.get("p2_converged_step")
+    paper_step = r.get("paper_p2_converged_step")
+    rows = [
+        ("P1 safe cells", r["paper_p1_safe_cells"], h.get("p1_safe_cells")),
+        ("P2 final set (cells)", r["paper_p2_final_cells"], h.get("p2_final_cells")),
+        ("P2 converged at step", "—" if paper_step < 0 else paper_step, "—" if step is None else step),
+    ]
+    cells = "".join(f"<tr><th>{a}</th><td>{b}</td><td>{c}</td></tr>" for a, b, c in rows)
+    return text + f"<table><tr><th></th><th>paper</th><th>{html.escape(method)}</th></tr>{cells}</table>"
 
 
 CAPTIONS = {

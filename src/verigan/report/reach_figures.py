@@ -44,25 +44,36 @@ def safe_map(p_edges: Array, theta_edges: Array, safe: BoolArray, off_runway: Bo
 
 
 def reachable_sets(
-    p_edges: Array, theta_edges: Array, reach: BoolArray, converged_step: int, *, steps=(0, 5, 10, 15)
+    p_edges: Array,
+    theta_edges: Array,
+    reach: BoolArray,
+    converged_step: int,
+    *,
+    steps=(0, 5, 10, 15),
+    steps_per_edge: int = 1,
 ) -> Figure:
     """P2: the reachable sets R_t at the given steps (1 s each) and the converged set, side by side.
 
     Arguments:
-        reach: (T, n_p, n_θ) bool, R_0 … R_{T−1}.
-        converged_step: first t with R_{t+1} = R_t, or −1 (the last panel then shows R_{T−1}, not converged).
+        reach: (T, n_p, n_θ) bool, R_0 … R_{T−1}, entry k at control step ``steps_per_edge · k``.
+        converged_step: first entry k with R_{k+1} = R_k, or −1 (the last panel then shows R_{T−1}, not
+            converged).
+        steps_per_edge: control steps between entries (unrolled edges); steps not on an edge are skipped.
     """
+    m = steps_per_edge
     last = reach.shape[0] - 1
     panels = []
     for t in steps:
-        if t <= last:
-            panels.append((f"t = {t} s", reach[t]))
+        if t % m:
+            continue
+        if t // m <= last:
+            panels.append((f"t = {t} s", reach[t // m]))
         elif converged_step >= 0:  # beyond the fixed point every set equals it
             panels.append((f"t = {t} s (fixed point)", reach[last]))
     if converged_step >= 0:
-        panels.append((f"converged (t = {converged_step} s)", reach[converged_step]))
+        panels.append((f"converged (t = {m * converged_step} s)", reach[converged_step]))
     else:
-        panels.append((f"t = {last} s (not converged)", reach[last]))
+        panels.append((f"t = {m * last} s (not converged)", reach[last]))
     fig = Figure(figsize=(3.0 * len(panels), 3.4), layout="constrained")
     axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
     cmap = ListedColormap([NOT_REACHED, REACHED])
