@@ -1,11 +1,22 @@
-"""Reachability speed: P1 and P2 on a 128 × 128 table (the paper's grid), synthetic or from a bounds file.
+"""Reachability: speed of P1/P2 on a table, and the methods' guarantees on a network.
 
-The synthetic table bounds the steering law φ = −0.74 p − 0.44 θ over each cell of p ∈ [−11, 11] m,
+Without ``--network``: P1 and P2 on a 128 × 128 table (the paper's grid), synthetic or from a bounds file. The
+synthetic table bounds the steering law φ = −0.74 p − 0.44 θ over each cell of p ∈ [−11, 11] m,
 θ ∈ [−30, 30]°, widened by ``--widen`` degrees (perfect perception plus a perception error). Prints the time
 of each stage (successor boxes, successor graph, P1 search, P2 iteration; best of ``--repeat``), cells per
 second, the number of successor edges, the safe share and the P2 convergence step.
 
     .venv/bin/python bench/reach.py [--bounds bounds.npz] [--n 128] [--widen 1.0] [--repeat 5]
+
+With ``--network`` (the published conventions: NNet weights only, inputs scaled, φ = −0.74 p̂ − 0.44 θ̂):
+for each of ``--methods`` (paper, subcell, unrolled2, unrolled3, ...) the P2 fixed point (cells, control step)
+from |p| ≤ 10 m, |θ| ≤ 10°, the P1 safe on-runway cells and the wall time with ``--workers`` processes. The
+per-cell table comes from ``--bounds`` (its time is not counted again: give ``--table-seconds`` to add it) or
+is computed first. Each method gets a fresh store, so no method reuses another's boxes.
+
+    .venv/bin/python bench/reach.py --network ../shared/models/published/full_mlp_supervised.nnet \
+        --bounds published_128.npz --table-seconds 541 --methods paper,subcell,unrolled2,unrolled3 \
+        --workers 2 --budget 1200
 """
 
 from __future__ import annotations
@@ -39,6 +50,69 @@ def best(f, repeat):
     return min(times), out
 
 
+PUBLISHED_SCALE = [1.0, 1.0, 6.366468343804353, 17.248858791583547]
+
+
+def methods_bench(args) -> None:
+    """The ``--network`` mode (module docstring)."""
+    import tempfile
+    from pathlib import Path
+
+    from verigan.cli._options import load_network
+    from verigan.pipeline.box_bounds import StoredBounds
+    from verigan.pipeline.store import Store
+    from verigan.reach import multistep
+
+    net = load_network(Path(args.network), "ignore", PUBLISHED_SCALE).then_affine(np.array([[-0.74, -0.44]]))
+    engine = dict(latent_bound=args.latent_bound, tol=args.tol, max_splits=args.max_splits)
+    sub_engine = dict(engine, tol=args.sub_tol or args.tol, max_splits=args.sub_max_splits or args.max_splits)
+    tmp = Path(tempfile.mkdtemp(prefix="verigan-bench-reach-"))
+    table_seconds = args.table_seconds
+    if args.bounds:
+        table = load_bounds(args.bounds).table
+    else:
+        grid = Grid(np.linspace(-11.0, 11.0, args.n + 1), np.linspace(-30.0, 30.0, args.n + 1))
+        part = Partition.from_grid(grid)
+        start = time.perf_counter()
+        with StoredBounds(net, {"bench": "table"}, engine, Store(tmp / "table"), workers=args.workers) as bf:
+            lo, hi = bf(part.lower, part.upper)
+        table_seconds = time.perf_counter() - start
+        c = part.n_cells
+        table = ControlTable(part, lo, hi, np.zeros(c), np.zeros(c), np.ones(c, dtype=bool))
+    part = table.partition
+    off = part.off_runway()
+    init = p2.initial_set(part, [-10.0, -10.0], [10.0, 10.0])
+    print(f"table       {part.grid.shape[0]} x {part.grid.shape[1]}, {table_seconds:.0f} s (counted in every total)")
+    print(f"engine      table {engine}, sub-cells and boxes {sub_engine}, workers {args.workers}")
+    print(
+        f"{'method':12s} {'P2 cells':>8s} {'step':>5s} {'P1 safe':>8s} {'boxes':>7s} {'refine s':>9s} {'total s':>8s}"
+    )
+    for name in args.methods.split(","):
+        steps = int(name[len("unrolled") :] or 2) if name.startswith("unrolled") else 1
+        start = time.perf_counter()
+        if name == "paper":
+            edges = multistep.base_edges(table, 1)
+            r1, r2 = multistep.solve(edges, off, init, max_steps=args.max_steps)
+            boxes = 0
+        else:
+            store = Store(tmp / name)
+            with StoredBounds(net, {"bench": name}, sub_engine, store, workers=args.workers) as bf:
+                out = multistep.refine_edges(
+                    table, bf, init, steps=steps, max_steps=args.max_steps, max_level=args.max_level,
+                    budget=args.budget, batch=args.batch,
+                    progress=(lambda d: print("   ", d, flush=True)) if args.verbose else None,
+                )  # fmt: skip
+            r1, r2, boxes = out.p1, out.p2, out.boxes
+        seconds = time.perf_counter() - start
+        fixed = int(r2.reach[-1].sum()) if r2.converged_step >= 0 else -1
+        step = steps * r2.converged_step if r2.converged_step >= 0 else -1
+        print(
+            f"{name:12s} {fixed:8d} {step:5d} {int(r1.safe[~off].sum()):8d} {boxes:7d} {seconds:9.1f} "
+            f"{seconds + table_seconds:8.1f}",
+            flush=True,
+        )
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bounds", help="a bounds .npz from `verigan bounds` (default: synthetic)")
@@ -47,7 +121,23 @@ def main(argv=None):
     ap.add_argument("--grid-exit", choices=["clamp", "fail"], default="clamp")
     ap.add_argument("--max-steps", type=int, default=50)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--network", help="methods mode: a full network in the published conventions")
+    ap.add_argument("--methods", default="paper,subcell,unrolled2,unrolled3")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--budget", type=float, default=None, help="seconds of refinement per method")
+    ap.add_argument("--max-level", type=int, default=2)
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--latent-bound", type=float, default=0.8)
+    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--max-splits", type=int, default=1000)
+    ap.add_argument("--sub-tol", type=float, default=None, help="sub-cells and boxes (default: --tol)")
+    ap.add_argument("--sub-max-splits", type=int, default=None, help="sub-cells and boxes (default: --max-splits)")
+    ap.add_argument("--table-seconds", type=float, default=0.0, help="time the --bounds table took")
+    ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
+    if args.network:
+        methods_bench(args)
+        return
 
     table = load_bounds(args.bounds).table if args.bounds else synthetic(args.n, args.widen)
     part = table.partition

@@ -34,6 +34,14 @@ from verigan.cli._options import progress_bar
 @click.option("--recall-max-splits", type=int, default=None, help="Splits per recall image.")
 @click.option("--simulate/--no-simulate", default=None, help="Closed-loop simulations (taxi only).")
 @click.option("--seed", type=int, default=None, help="Seed of the held-out set and the simulations.")
+@click.option(
+    "--method",
+    type=click.Choice(["paper", "subcell", "unrolled"]),
+    default=None,
+    help="Reachability method (the problem's [reach] method; the embedded default's is in README).",
+)
+@click.option("--steps-per-edge", type=click.IntRange(min=1), default=None, help="unrolled: control steps per edge.")
+@click.option("--budget", type=click.FloatRange(min=0.0), default=None, help="Seconds of sub-cell refinement.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for the bounds.")
 @click.option(
     "--ray",
@@ -54,6 +62,9 @@ def cli(
     recall_max_splits,
     simulate,
     seed,
+    method,
+    steps_per_edge,
+    budget,
     workers,
     ray_address,
 ):
@@ -89,6 +100,15 @@ def cli(
         if not 0 < latent_bound < float("inf"):
             raise InputError(f"--latent-bound {latent_bound}: must be positive and finite")
         fields["latent_bound"] = latent_bound
+    if method is not None or steps_per_edge is not None or budget is not None:
+        rs = problem.reach
+        m = method or rs.method
+        steps = steps_per_edge or (rs.steps_per_edge if m == rs.method else (2 if m == "unrolled" else 1))
+        if steps > 1 and m != "unrolled":
+            raise InputError(f"--steps-per-edge {steps}: only --method unrolled takes more than one step")
+        if m != "paper" and not problem.taxi:
+            raise InputError(f"--method {m}: needs the taxi dynamics (it carries boxes through its steps)")
+        fields["reach"] = pb.ReachSettings(m, steps, rs.budget if budget is None else budget, rs.max_level)
     problem = dataclasses.replace(problem, **fields)
 
     click.echo(
