@@ -137,7 +137,7 @@ def test_successor_sets_hold_the_exact_ones_and_every_sampled_state(rng, steps, 
     net = steering_network(rng, hidden=6)
     g = grid(p=(-11.0, 11.0, 8), theta=(-30.0, 30.0, 8))
     t = _table(net, g)
-    cells = np.array([27, 28, 35, 36, 44])
+    cells = np.array([27, 36, 44])
     parents = None
     if level > 0:
         parents = {

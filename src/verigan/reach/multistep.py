@@ -25,11 +25,12 @@ are widened outward by `INTERMEDIATE_MARGIN` before their steering bounds are co
 graph composed ``m`` times; a refined cell keeps the intersection of both answers, so refining never loses
 anything and ``steps = 1`` without refinement is the paper's graph exactly.
 
-`refine_edges` refines adaptively: cells of the P2 fixed point (the last reachable set), the cells on the P1
-frontier (inconclusive on-runway cells next to safe ones) and then the cells of the later P2 sets go one level
-deeper per round, a cell whose last refinement changed nothing is settled, until no cell is left or the time
-budget is spent. The verifier comes in as ``bounds_fn(lower, upper) -> (phi_min, phi_max)`` over (K, 2) state
-boxes (each with the latent box), so this module stays free of it.
+`refine_edges` refines adaptively: each round takes up to ``batch`` cells, in this order: the cells of the last
+P2 set (the fixed point), the P1 frontier (inconclusive on-runway cells next to safe ones), then the cells of
+the earlier P2 sets, latest first; each goes one level deeper; a cell whose last refinement changed nothing is
+settled; until no cell is left or the time budget is spent. The verifier comes in as
+``bounds_fn(lower, upper) -> (phi_min, phi_max)`` over (K, 2) state boxes (each with the latent box), so this
+module stays free of it. A state leaves the runway when |p| > 10 m.
 """
 
 from __future__ import annotations
@@ -377,7 +378,7 @@ def refine_edges(
         steps: control steps per edge (1: sub-cell successors, the ``subcell`` method).
         max_steps: P2 horizon in control steps (so ⌈max_steps / steps⌉ edges).
         max_level: deepest sub-cell level (2^max_level per side).
-        batch: at most this many cells refined per call of ``bounds_fn`` chain.
+        batch: at most this many cells refined per round (in order of priority, each one level deeper).
         budget: seconds (by ``clock``) after which no new batch starts; None: no limit.
         progress: called with a dict of figures after every batch.
 
@@ -409,43 +410,53 @@ def refine_edges(
     history, rounds, asked, stopped = [], 0, 0, "settled"
     while True:
         open_ = ~settled & (level < max_level)
-        group = next((g for g in _candidates(r1, r2, off, grid) if (g & open_).any()), None)
-        if group is None:
+        seen = ~open_
+        order = []
+        for g in _candidates(r1, r2, off, grid):
+            pick = np.flatnonzero(g & ~seen)
+            seen[pick] = True
+            order.append(pick)
+        chosen = np.concatenate(order)[:batch]
+        if chosen.size == 0:
             break
         if budget is not None and clock() - start >= budget:
             stopped = "budget"
             break
-        pick = np.flatnonzero(group & open_)
-        new_level = int(level[pick].min()) + 1
-        todo = pick[level[pick] == new_level - 1][:batch]
-        parents = None
-        if new_level > 0:
-            whole = [(table.phi_min[c : c + 1], table.phi_max[c : c + 1]) for c in todo]
-            parents = {int(c): chains.get(int(c), [whole[j]] + _unbounded(steps - 1)) for j, c in enumerate(todo)}
-        touched, e_p, e_t, fail, unk, mine, n = cell_edges(
-            grid, table, todo, new_level, steps, bounds_fn, parents=parents, grid_exit=grid_exit, margin=margin
-        )
-        asked += n
         n_changed = 0
-        for j, c in enumerate(todo.tolist()):
-            level[c] = new_level
-            if unk[j]:
-                settled[c] = True  # no usable answer at this level: keep what the cell has
-                continue
-            chains[c] = mine[c]
-            row = touched.indices[touched.indptr[j] : touched.indptr[j + 1]].tolist()
-            new_row = row if unknown[c] else sorted(set(row) & set(rows[c]))
-            new_fail = bool(may_fail[c] and fail[j])
-            changed = bool(unknown[c]) or new_row != rows[c] or new_fail != may_fail[c]
-            rows[c] = new_row
-            if unknown[c]:
-                ex_p[c], ex_t[c] = e_p[j], e_t[j]
-            else:
-                ex_p[c], ex_t[c] = ex_p[c] and e_p[j], ex_t[c] and e_t[j]
-            unknown[c], may_fail[c] = False, new_fail
-            n_changed += changed
-            if not changed:
-                settled[c] = True  # refining changed nothing: leave it
+        for new_level in np.unique(level[chosen] + 1).tolist():
+            todo = chosen[level[chosen] == new_level - 1]  # in order of priority
+            parents = None
+            if new_level > 0:
+                parents = {
+                    int(c): chains.get(
+                        int(c), [(table.phi_min[c : c + 1], table.phi_max[c : c + 1])] + _unbounded(steps - 1)
+                    )
+                    for c in todo
+                }
+            touched, e_p, e_t, fail, unk, mine, n = cell_edges(
+                grid, table, todo, new_level, steps, bounds_fn, parents=parents, grid_exit=grid_exit, margin=margin
+            )
+            asked += n
+            for j, c in enumerate(todo.tolist()):
+                level[c] = new_level
+                if unk[j]:
+                    settled[c] = True  # no usable answer at this level: keep what the cell has
+                    continue
+                chains[c] = mine[c]
+                row = touched.indices[touched.indptr[j] : touched.indptr[j + 1]].tolist()
+                new_row = row if unknown[c] else sorted(set(row) & set(rows[c]))
+                new_fail = bool(may_fail[c] and fail[j])
+                changed = bool(unknown[c]) or new_row != rows[c] or new_fail != may_fail[c]
+                rows[c] = new_row
+                if unknown[c]:
+                    ex_p[c], ex_t[c] = e_p[j], e_t[j]
+                else:
+                    ex_p[c], ex_t[c] = ex_p[c] and e_p[j], ex_t[c] and e_t[j]
+                unknown[c], may_fail[c] = False, new_fail
+                n_changed += changed
+                if not changed:
+                    settled[c] = True  # refining changed nothing: leave it
+        todo = chosen
         edges = Edges(_graph(_from_rows(rows), unknown, ex_p, ex_t, grid_exit), may_fail.copy(), level.copy(), steps)
         r1, r2 = solve(edges, off, initial, max_steps=max_steps)
         rounds += 1
@@ -454,7 +465,7 @@ def refine_edges(
         history.append((fixed, safe_on, int(todo.size)))
         if progress is not None:
             progress(
-                dict(round=rounds, level=new_level, cells=int(todo.size), changed=n_changed, boxes=asked,
+                dict(round=rounds, level=int(level[chosen].max()), cells=int(todo.size), changed=n_changed, boxes=asked,
                      p2_cells=fixed, p2_step=int(r2.converged_step), p1_safe=safe_on, seconds=clock() - start)
             )  # fmt: skip
     return Outcome(edges, r1, r2, rounds, asked, history, stopped)
