@@ -126,3 +126,15 @@ def test_method_refusals_are_one_line(tmp_path, small_net, capsys):
     )
     one_line_error(capsys, _args(path, tmp_path / "r.npz", "--p-range", "3", "1"), "--p-range 3 1")
     assert not (tmp_path / "r.npz").exists()
+
+
+def test_sub_cells_can_have_their_own_engine_budget(tmp_path, small_net):
+    import json
+
+    path, _ = small_net
+    out = tmp_path / "r.npz"
+    args = _args(path, out, "--method", "subcell", "--max-level", "1", "--sub-tol", "0.01", "--sub-max-splits", "5")
+    assert main(args) == 0
+    engine = json.loads(str(np.load(out)["engine"]))
+    assert engine["table"] == {"tol": 1e-4, "max_splits": 100}
+    assert engine["sub"]["tol"] == 0.01 and engine["sub"]["max_splits"] == 5

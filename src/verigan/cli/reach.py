@@ -156,6 +156,18 @@ PAPER_COEFFS = (-0.74, -0.44)
     help="subcell/unrolled: cells refined per batch.",
 )
 @click.option(
+    "--sub-tol",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=None,
+    help="subcell/unrolled: --tol for sub-cells and carried boxes [default: --tol].",
+)
+@click.option(
+    "--sub-max-splits",
+    type=click.IntRange(min=0),
+    default=None,
+    help="subcell/unrolled: --max-splits for sub-cells and carried boxes [default: --max-splits].",
+)
+@click.option(
     "--grid",
     "grid_shape",
     nargs=2,
@@ -201,6 +213,8 @@ def cli(
     budget,
     max_level,
     batch,
+    sub_tol,
+    sub_max_splits,
     grid_shape,
     p_range,
     theta_range,
@@ -447,6 +461,11 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
     on = ~paper["off_runway"].ravel()
     paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
     start = time.perf_counter()
+    bounds_fn.engine = dict(
+        bounds_fn.engine,
+        tol=a["tol"] if a["sub_tol"] is None else a["sub_tol"],
+        max_splits=a["max_splits"] if a["sub_max_splits"] is None else a["sub_max_splits"],
+    )
 
     def progress(d):
         click.echo(
@@ -503,7 +522,9 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
         refine_seconds=np.float64(seconds),
         budget=np.float64(np.nan if a["budget"] is None else a["budget"]),
         max_level=np.int64(a["max_level"]),
-        engine=np.str_(json.dumps({"latent_bound": a["latent_bound"], "tol": a["tol"], "max_splits": a["max_splits"]})),
+        engine=np.str_(
+            json.dumps({"table": {"tol": a["tol"], "max_splits": a["max_splits"]}, "sub": bounds_fn.engine})
+        ),
     )
 
 

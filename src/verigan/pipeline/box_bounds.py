@@ -37,14 +37,15 @@ class StoredBounds:
     Arguments:
         network: (z1, z2, p, θ) -> φ (degrees), one output.
         identity: JSON-able description of the network (its sha256 and conventions), part of every key.
-        engine: keyword arguments of `verigan.optimize.control_bounds` (latent_bound, tol, max_splits, ...).
+        engine: keyword arguments of `verigan.optimize.control_bounds` (latent_bound, tol, max_splits, ...);
+            the attribute may be changed between calls (it is part of every key).
         store: where chunks go; workers: processes (1: in this process).
         progress: called with the number of boxes finished (computed or found) after each chunk.
     """
 
     def __init__(self, network, identity: dict, engine: dict, store: Store, *, workers: int = 1, progress=None):
         self.network, self.engine, self.store, self.workers = network, dict(engine), store, workers
-        self.identity = {"what": "control bounds over state boxes", **identity, **self.engine}
+        self.identity = {"what": "control bounds over state boxes", **identity}
         self.progress: Callable[[int], None] | None = progress
         self.computed = 0
         self.found = 0
@@ -57,7 +58,7 @@ class StoredBounds:
         spans = [slice(a, min(a + CHUNK, n)) for a in range(0, n, CHUNK)]
         todo = []
         for sl in spans:
-            key = key_of(self.identity, lower[sl], upper[sl])
+            key = key_of({**self.identity, **self.engine}, lower[sl], upper[sl])
             chunk = self.store.chunks(key).get(0)
             if chunk is not None and chunk["phi_min"].shape == (sl.stop - sl.start,):
                 phi_min[sl], phi_max[sl] = chunk["phi_min"], chunk["phi_max"]
@@ -69,7 +70,7 @@ class StoredBounds:
         for k, (lo, hi) in self._run(jobs):
             sl, key = todo[k]
             phi_min[sl], phi_max[sl] = lo, hi
-            self.store.open(key, {**self.identity, "boxes": sl.stop - sl.start})
+            self.store.open(key, {**self.identity, **self.engine, "boxes": sl.stop - sl.start})
             self.store.put(key, 0, {"phi_min": lo, "phi_max": hi, "lower": lower[sl], "upper": upper[sl]})
             self.computed += sl.stop - sl.start
             self._tick(sl.stop - sl.start)
