@@ -83,7 +83,8 @@ PAPER_COEFFS = (-0.74, -0.44)
     "network_path",
     type=click.Path(path_type=Path),
     default=None,
-    help="The full network (z1, z2, p, θ) -> outputs, needed by --refine.",
+    help="The full network (z1, z2, p, θ) -> outputs: computes the table without --bounds; needed by "
+    "subcell, unrolled and --refine.",
 )
 @click.option(
     "--coeffs",
@@ -99,21 +100,21 @@ PAPER_COEFFS = (-0.74, -0.44)
     type=click.FloatRange(min=0.0),
     default=0.8,
     show_default=True,
-    help="--refine: latent box [-B, B]² (as `verigan bounds`).",
+    help="With --network: latent box [-B, B]² (as `verigan bounds`).",
 )
 @click.option(
     "--tol",
     type=click.FloatRange(min=0.0),
     default=1e-4,
     show_default=True,
-    help="--refine: stop a cell's search at this gap (degrees).",
+    help="With --network: stop a bound's search at this gap (degrees).",
 )
 @click.option(
     "--max-splits",
     type=click.IntRange(min=0),
     default=1000,
     show_default=True,
-    help="--refine: branch-and-bound splits per cell.",
+    help="With --network: branch-and-bound splits per bound.",
 )
 @click.option(
     "--refine-cells",
