@@ -170,3 +170,28 @@ def test_successor_sets_hold_the_exact_ones_and_every_sampled_state(rng, steps, 
             ps, ts = simulate(net, p0, t0, steps, LATENT, rng, adversarial=adversarial)
             landed = _cells_of(g, ps[-1], ts[-1])
             assert sound[j, landed].all() and got_rows[j, landed].all()
+
+
+def _law(widen):
+    """Sound steering bounds of φ = −0.74 p − 0.44 θ ± widen over boxes (a stand-in engine)."""
+
+    def bounds_fn(lo, hi):
+        return -0.74 * hi[:, 0] - 0.44 * hi[:, 1] - widen, -0.74 * lo[:, 0] - 0.44 * lo[:, 1] + widen
+
+    return bounds_fn
+
+
+def test_the_budget_stops_refinement_and_what_was_refined_is_kept():
+    g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
+    t = linear_table(g, widen=1.0)
+    init = p2.initial_set(t.partition, [-10.0, -10.0], [10.0, 10.0])
+    ticks = iter(range(10**6))
+    full = multistep.refine_edges(t, _law(1.0), init, steps=2, max_level=2, batch=8)
+    assert full.stopped == "settled" and full.rounds > 3
+    none = multistep.refine_edges(t, _law(1.0), init, steps=2, budget=0.0, clock=lambda: next(ticks))
+    assert none.stopped == "budget" and none.rounds == 0 and none.boxes == 0
+    part = multistep.refine_edges(t, _law(1.0), init, steps=2, max_level=2, batch=8, budget=30.0,
+                                  clock=lambda: next(ticks))  # fmt: skip
+    assert part.stopped == "budget" and 0 < part.rounds < full.rounds
+    base = multistep.solve(multistep.base_edges(t, 2), t.partition.off_runway(), init, max_steps=50)
+    assert part.p2.reach[-1].sum() <= base[1].reach[-1].sum() and part.p1.safe.sum() >= base[0].safe.sum()

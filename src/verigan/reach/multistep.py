@@ -379,7 +379,8 @@ def refine_edges(
         max_steps: P2 horizon in control steps (so ⌈max_steps / steps⌉ edges).
         max_level: deepest sub-cell level (2^max_level per side).
         batch: at most this many cells refined per round (in order of priority, each one level deeper).
-        budget: seconds (by ``clock``) after which no new batch starts; None: no limit.
+        budget: seconds (by ``clock``); a round takes only as many cells as the seconds per box measured so far
+            say fit in what is left (the first round an eighth of ``batch``); None: no limit.
         progress: called with a dict of figures after every batch.
 
     Returns:
@@ -407,7 +408,7 @@ def refine_edges(
     settled = np.zeros(part.n_cells, dtype=bool)
     chains: dict = {}  # cell -> per step k, the (lo, hi) steering bounds of its sub-cells' k-th boxes
     r1, r2 = solve(edges, off, initial, max_steps=max_steps)
-    history, rounds, asked, stopped = [], 0, 0, "settled"
+    history, rounds, asked, stopped, spent = [], 0, 0, "settled", 0.0
     while True:
         open_ = ~settled & (level < max_level)
         seen = ~open_
@@ -419,9 +420,14 @@ def refine_edges(
         chosen = np.concatenate(order)[:batch]
         if chosen.size == 0:
             break
-        if budget is not None and clock() - start >= budget:
-            stopped = "budget"
-            break
+        if budget is not None:
+            # as many as the budget left should allow, from the seconds per box measured so far
+            left = budget - (clock() - start)
+            cost = np.cumsum(_boxes_per_cell(level[chosen] + 1, steps)) * (spent / max(asked, 1))
+            chosen = chosen[cost <= left] if asked else chosen[: max(1, batch // 8)]
+            if left <= 0 or chosen.size == 0:
+                stopped = "budget"
+                break
         n_changed = 0
         for new_level in np.unique(level[chosen] + 1).tolist():
             todo = chosen[level[chosen] == new_level - 1]  # in order of priority
@@ -433,9 +439,11 @@ def refine_edges(
                     )
                     for c in todo
                 }
+            began = clock()
             touched, e_p, e_t, fail, unk, mine, n = cell_edges(
                 grid, table, todo, new_level, steps, bounds_fn, parents=parents, grid_exit=grid_exit, margin=margin
             )
+            spent += clock() - began
             asked += n
             for j, c in enumerate(todo.tolist()):
                 level[c] = new_level
@@ -469,6 +477,12 @@ def refine_edges(
                      p2_cells=fixed, p2_step=int(r2.converged_step), p1_safe=safe_on, seconds=clock() - start)
             )  # fmt: skip
     return Outcome(edges, r1, r2, rounds, asked, history, stopped)
+
+
+def _boxes_per_cell(level: IntArray, steps: int) -> IntArray:
+    """Boxes `cell_edges` asks of ``bounds_fn`` per cell at each level (level 0 of one step asks none)."""
+    per = np.left_shift(1, 2 * np.maximum(level, 0))
+    return per * steps - np.where(level == 0, per, 0)
 
 
 def _unbounded(n: int) -> list:
