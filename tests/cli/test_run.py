@@ -89,3 +89,16 @@ def test_run_errors_are_one_line(tmp_path, capsys):
         assert message in capsys.readouterr().err
     assert main(["run", str(tmp_path / "absent.toml")]) == 2
     assert "no such configuration file" in capsys.readouterr().err
+
+
+def test_run_method_flags_override_the_problem_and_refuse_one_line(tmp_path, capsys):
+    from tests._cli import one_line_error
+
+    path = write_problem(tmp_path / "p")
+    out = tmp_path / "out"
+    base = ["run", str(path), "--out", str(out), "--grid", "3", "3", "--recall-images", "0", "--no-simulate"]
+    assert main([*base, "--method", "subcell", "--budget", "60"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["headline"]["reach_method"] == "subcell" and summary["settings"]["reach"]["budget"] == 60.0
+    capsys.readouterr()
+    one_line_error(capsys, [*base, "--method", "subcell", "--steps-per-edge", "2"], "--steps-per-edge 2")
