@@ -38,7 +38,7 @@ from verigan.cli._options import progress_bar
     "--method",
     type=click.Choice(["paper", "subcell", "unrolled"]),
     default=None,
-    help="Reachability method (the problem's [reach] method; the embedded default's is in README).",
+    help="Reachability method (overrides the problem's [reach] method; the embedded default: paper).",
 )
 @click.option("--steps-per-edge", type=click.IntRange(min=1), default=None, help="unrolled: control steps per edge.")
 @click.option("--budget", type=click.FloatRange(min=0.0), default=None, help="Seconds of sub-cell refinement.")
