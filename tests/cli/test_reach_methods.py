@@ -138,3 +138,16 @@ def test_sub_cells_can_have_their_own_engine_budget(tmp_path, small_net):
     engine = json.loads(str(np.load(out)["engine"]))
     assert engine["table"] == {"tol": 1e-4, "max_splits": 100}
     assert engine["sub"]["tol"] == 0.01 and engine["sub"]["max_splits"] == 5
+
+
+def test_paper_from_a_network_is_paper_from_its_table(tmp_path, small_net):
+    path, _ = small_net
+    out = tmp_path / "net.npz"
+    assert main(_args(path, out, "--method", "paper")) == 0
+    r = np.load(out)
+    g = grid(p=(-11, 11, 8), theta=(-30, 30, 8))
+    table = write_bounds(tmp_path / "t.npz", g, r["phi_min"], r["phi_max"])
+    assert main(["reach", "--bounds", str(table), "--no-figures", "--out", str(tmp_path / "tab.npz")]) == 0
+    s = np.load(tmp_path / "tab.npz")
+    for key in ("safe", "failing", "reach", "converged_step", "times", "left_grid", "reached_unknown"):
+        assert np.array_equal(r[key], s[key]), key
