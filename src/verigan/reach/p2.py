@@ -18,9 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from verigan._errors import ProblemError
-from verigan._typing import Array, BoolArray
+from verigan._typing import BoolArray
 from verigan.reach.cells import Partition
 from verigan.reach.successors import GRID_EXITS, SuccessorGraph
 
@@ -43,7 +44,7 @@ class P2Result:
     reached_unknown: BoolArray
 
 
-def initial_set(partition: Partition, lower: Array, upper: Array, *, grid_exit: str = "clamp") -> BoolArray:
+def initial_set(partition: Partition, lower: ArrayLike, upper: ArrayLike, *, grid_exit: str = "clamp") -> BoolArray:
     """(C,) cells touching the initial region [lower, upper] ((2,) each: p m, θ deg), closed.
 
     With "clamp" a region beyond the grid touches the edge cells, as in the paper; with "fail" a region
