@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,6 +47,8 @@ def _orthogonal(module: nn.Module, generator: torch.Generator) -> None:
 
 class Generator(nn.Module):
     """G(z, s): latent (B, 2) and state (B, 2) (p m, θ deg) → images (B, 8, 16) in [−1, 1]."""
+
+    state_std: torch.Tensor  # a buffer (register_buffer)
 
     def __init__(self, channels: int = 512, latent_dim: int = LATENT_DIM, *, generator=None):
         super().__init__()
@@ -81,6 +84,8 @@ class Generator(nn.Module):
 
 class Discriminator(nn.Module):
     """D(image, s): images (B, 8, 16) in [−1, 1] and state (B, 2) (p m, θ deg) → logits (B,)."""
+
+    state_std: torch.Tensor  # a buffer (register_buffer)
 
     def __init__(self, width: int = 64, *, generator=None):
         super().__init__()
@@ -282,7 +287,8 @@ def load_gan(path) -> GanResult:
         raise InputError(f"{path}: no trained GAN here (run `verigan train gan --out DIR` first)")
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
-        config = GanConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["config"].items()})
+        stored: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in saved["config"].items()}
+        config = GanConfig(**stored)
         with torch.random.fork_rng(devices=[]):
             g, d = Generator(config.g_channels), Discriminator(config.d_width)
         g.load_state_dict(saved["generator"])

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from verigan._errors import DependencyError, InputError
+from verigan._typing import Array
 from verigan.networks.compose import clip_layer, clipping_domain
 from verigan.networks.network import Network
 
@@ -71,7 +72,7 @@ def to_torch(network: Network, *, dtype: str = "float64", clip_domain: bool = Tr
         weights[0], biases[0] = weights[0] @ r, weights[0] @ t + biases[0]
         weights.insert(0, p)
         biases.insert(0, q)
-    layers = []
+    layers: list[nn.Module] = []
     for k, (w, b) in enumerate(zip(weights, biases, strict=True)):
         linear = nn.Linear(w.shape[1], w.shape[0], dtype=tdtype)
         with torch.no_grad():
@@ -111,7 +112,8 @@ def from_torch(module, *, source=None) -> Network:
     where = f"{source}: " if source is not None else ""
     if not isinstance(module, nn.Sequential):
         raise InputError(f"{where}expected a torch.nn.Sequential of Linear and ReLU, got {type(module).__name__}")
-    weights, biases = [], []
+    weights: list[Array] = []
+    biases: list[Array] = []
     relu_pending, fuse_next = False, False
     for name, layer in _flat_modules(module, ""):
         if isinstance(layer, nn.Identity):

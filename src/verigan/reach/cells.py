@@ -202,17 +202,17 @@ def load_bounds(path) -> BoundsFile:
         )
     edges = {}
     for key in ("p_edges", "theta_edges"):
-        e = _numeric(path, key, arrays[key])
-        if e.ndim != 1 or e.size < 2:
-            raise StoreError(f"{path}: {key} has shape {e.shape}, expected (n + 1,) with n ≥ 1")
-        if not np.isfinite(e).all():
+        edge = _numeric(path, key, arrays[key])
+        if edge.ndim != 1 or edge.size < 2:
+            raise StoreError(f"{path}: {key} has shape {edge.shape}, expected (n + 1,) with n ≥ 1")
+        if not np.isfinite(edge).all():
             raise StoreError(f"{path}: {key} contains NaN or infinite values")
-        if not (np.diff(e) > 0).all():
-            k = int(np.argmin(np.diff(e) > 0))
+        if not (np.diff(edge) > 0).all():
+            k = int(np.argmin(np.diff(edge) > 0))
             raise StoreError(
-                f"{path}: {key} is not strictly increasing (edge {k}: {float(e[k])!r} then {float(e[k + 1])!r})"
+                f"{path}: {key} is not strictly increasing (edge {k}: {float(edge[k])!r} then {float(edge[k + 1])!r})"
             )
-        edges[key] = e
+        edges[key] = edge
     grid = Grid(edges["p_edges"], edges["theta_edges"])
     cells = {}
     for key in ("phi_min", "phi_max", "gap_min", "gap_max", "converged"):

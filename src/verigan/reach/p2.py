@@ -68,7 +68,7 @@ def initial_set(partition: Partition, lower: ArrayLike, upper: ArrayLike, *, gri
     if grid_exit == "clamp":
         lo_ok |= partition.lower == dom_lo
         hi_ok |= partition.upper == dom_hi
-    return (lo_ok & hi_ok).all(axis=1)
+    return np.asarray((lo_ok & hi_ok).all(axis=1))
 
 
 def solve(graph: SuccessorGraph, initial: BoolArray, *, max_steps: int = 50) -> P2Result:
@@ -90,6 +90,6 @@ def solve(graph: SuccessorGraph, initial: BoolArray, *, max_steps: int = 50) -> 
             converged = t
             break
     reach = np.stack(sets)
-    left_grid = (reach & leaves).any(axis=1)
-    reached_unknown = (reach & graph.unknown).any(axis=1)
+    left_grid = np.asarray((reach & leaves).any(axis=1))
+    reached_unknown = np.asarray((reach & graph.unknown).any(axis=1))
     return P2Result(reach, converged, left_grid, reached_unknown)

@@ -83,7 +83,7 @@ def successor_graph(
         raise InputError(f"grid_exit {grid_exit!r}: expected one of {', '.join(GRID_EXITS)}")
     grid = partition.grid
     n_theta_base = grid.shape[1]
-    unknown = ~(np.isfinite(next_lower).all(axis=1) & np.isfinite(next_upper).all(axis=1))
+    unknown = np.asarray(~(np.isfinite(next_lower).all(axis=1) & np.isfinite(next_upper).all(axis=1)))
     dom_lo, dom_hi = grid.domain
     exits = np.zeros(next_lower.shape, dtype=bool)
     known = np.flatnonzero(~unknown)

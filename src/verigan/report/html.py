@@ -8,6 +8,7 @@ import base64
 import html
 import io
 from collections.abc import Mapping
+from typing import cast
 
 from matplotlib.figure import Figure
 
@@ -68,7 +69,7 @@ def _label(key) -> str:
     return key.replace("_", " ")
 
 
-def _number(v: float) -> str:
+def _number(v: float | str | None) -> str:
     """Four significant digits (integers in full), a real minus sign, ∞ for infinities."""
     if v is None:
         return "—"
@@ -238,10 +239,10 @@ def report_page(summary: Mapping, figures: Mapping[str, Figure], *, captions: Ma
         ("Versions", "versions"),
         ("Run", "run"),
     ):
-        value = summary.get(key)
-        if value:
+        section = summary.get(key)
+        if section:
             shown = {"networks": lambda v: _columns(v, "network"), "simulate": _simulations}.get(key, _table)
-            parts.append(f"<h2>{html.escape(title)}</h2>{shown(value)}")
+            parts.append(f"<h2>{html.escape(title)}</h2>{shown(section)}")
     settings = dict(summary.get("settings") or {})
     inner = settings.pop("settings", None) or {}
     parts.append(f"<h2>Problem</h2>{_table(settings)}")
@@ -331,7 +332,7 @@ def _method_block(summary: Mapping) -> str:
     if method == "paper" or "paper_p1_safe_cells" not in r:
         return text
     step = h.get("p2_converged_step")
-    paper_step = r.get("paper_p2_converged_step")
+    paper_step = cast(int, r.get("paper_p2_converged_step"))  # written with paper_p1_safe_cells
     rows = [
         ("P1 safe cells", r["paper_p1_safe_cells"], h.get("p1_safe_cells")),
         ("P2 final set (cells)", r["paper_p2_final_cells"], h.get("p2_final_cells")),

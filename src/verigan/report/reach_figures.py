@@ -99,7 +99,8 @@ def refined_safe_map(lower: Array, upper: Array, safe: BoolArray, off_runway: Bo
         axis=1,
     )
     colours = np.where(off_runway, OFF_RUNWAY, np.where(safe, SAFE, INCONCLUSIVE))
-    ax.add_collection(PolyCollection(verts, facecolors=colours, edgecolors="none"))
+    # a (C, 4, 2) array is a valid sequence of polygons at runtime; the stub wants a Sequence
+    ax.add_collection(PolyCollection(verts, facecolors=colours, edgecolors="none"))  # type: ignore[arg-type]
     ax.set_xlim(lower[:, 0].min(), upper[:, 0].max())
     ax.set_ylim(lower[:, 1].min(), upper[:, 1].max())
     _runway(ax)

@@ -24,7 +24,8 @@ def distance_histograms(results: Mapping[str, Distances], *, bins: int = 40, tit
     top = max(float(r.upper.max()) for r in results.values())
     edges = np.linspace(0.0, top * 1.02 if top > 0 else 1.0, bins + 1)
     for (name, r), colour in zip(results.items(), COLOURS, strict=False):
-        ax.hist(r.upper, bins=edges, alpha=0.5, color=colour, label=f"{name} (n={r.upper.size})")
+        # bins as an array of edges is fine at runtime; the stub wants a Sequence[float]
+        ax.hist(r.upper, bins=edges, alpha=0.5, color=colour, label=f"{name} (n={r.upper.size})")  # type: ignore[arg-type]
     ax.set_xlabel("distance to the nearest generated image  min_z ‖G(z, s) − o‖₂")
     ax.set_ylabel("images")
     ax.legend()
