@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("verigan.cli.train", "Train the controller, the conditional GAN and the MLP generators."),
     "recall": ("verigan.cli.recall", "Certified nearest-generated-image distances and recall curves."),
     "simulate": ("verigan.cli.simulate", "Closed-loop trajectories on rendered vs generated images."),
+    "verify": ("verigan.cli.verify", "Decide VNN-LIB properties of ONNX networks (VNN-COMP instances)."),
     "run": ("verigan.cli.run", "The whole pipeline on a problem, with an HTML report."),
 }
 
