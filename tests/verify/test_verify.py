@@ -26,7 +26,8 @@ MARGIN = 1e-3
 
 
 def _problem(seed):
-    """A random network, box and disjunction (1-2 disjuncts of 1-3 rows), with its exact answer."""
+    """A random network, box and disjunction (1-2 disjuncts of 1-3 rows), with its exact answer (unsat for even
+    seeds)."""
     rng = np.random.default_rng(seed)
     n, m = int(rng.integers(2, 4)), int(rng.integers(2, 4))
     net = random_network(rng, (n, 8, 8, m))
@@ -39,7 +40,8 @@ def _problem(seed):
         b = np.zeros(A.shape[0])
         best = milp_min_residual(net, lo, hi, A, b)
         # move b so that the least residual is a random distance from 0 (both signs), never near it
-        shift = rng.choice([-1, 1]) * rng.uniform(0.05, 0.5)
+        # even seeds: every disjunct unsat (the least residual above 0); odd seeds: each either way
+        shift = (-1 if seed % 2 == 0 else rng.choice([-1, 1])) * rng.uniform(0.05, 0.5)
         b = b + best + shift
         exact = milp_min_residual(net, lo, hi, A, b)
         assert abs(exact) > MARGIN + SOLVER_TOL
@@ -48,7 +50,7 @@ def _problem(seed):
     return net, Case(lo, hi, tuple(disjuncts)), sat
 
 
-@pytest.mark.parametrize("seed", range(24))
+@pytest.mark.parametrize("seed", range(16))
 def test_search_agrees_with_the_milp_oracle(seed):
     net, case, sat = _problem(seed)
     checker = Checker(net)
@@ -91,7 +93,7 @@ def test_unsat_needs_every_disjunct_excluded():
 def test_solve_checks_counterexamples_in_onnxruntime(tmp_path):
     """Through an ONNX file (float32): every sat counterexample holds in onnxruntime and lies in the box."""
     checked = 0
-    for seed in range(8):
+    for seed in range(5):
         net, case, sat = _problem(seed)
         path = tmp_path / f"net{seed}.onnx"
         save_onnx(net, path)

@@ -212,6 +212,9 @@ def _run_instances(instances: Path, out: Path, cx_dir, timeout, workers, setting
             except VeriganError as e:
                 click.echo(f"verigan: error: {e}", err=True)
                 result, seconds = "error", time.monotonic() - started
+            except Exception as e:  # a bug on one instance: say so, record it, go on with the others
+                click.echo(f"verigan: internal error on {onnx} {vnnlib}: {type(e).__name__}: {e}", err=True)
+                result, seconds = "error", time.monotonic() - started
             with open(out, "a", newline="") as f:
                 csv.writer(f).writerow([onnx, vnnlib, result, f"{seconds:.3f}"])
             counts[result] = counts.get(result, 0) + 1

@@ -34,13 +34,16 @@ RESULTS = ("sat", "unsat", "timeout", "unknown", "error")
 
 @dataclass(frozen=True)
 class SearchSettings:
-    """Knobs of the search; the defaults are the measured ones (bench/acasxu.py)."""
+    """Knobs of the search. ``attack_starts`` random starts of the first attack (skipped without
+    ``first_attack``); the racing attacks every ``attack_every`` rounds take a quarter as many, plus the best
+    point so far and 16 open boxes' centres."""
 
     batch_size: int = 256
     alpha_steps: int = ALPHA_STEPS
     attack_starts: int = 256
     attack_steps: int = 40
-    attack_every: int = 8
+    attack_every: int = 16
+    first_attack: bool = True
     seed: int = 0
 
 
@@ -192,6 +195,7 @@ def search(
     stop: Callable[[], bool] | None = None,
     max_rounds: int | None = None,
     min_open: int | None = None,
+    min_seconds: float = 0.0,
     accept: Callable[[Array], Array | None] | None = None,
 ) -> Outcome:
     """Decide the case on the sub-boxes ``lower, upper`` ``(K, n)`` (a partition of, or the whole, proof box).
@@ -202,11 +206,13 @@ def search(
         deadline: `time.monotonic` time at which to give up (``timeout``).
         attack_box: the box attacks stay inside (the file's own box; default: the hull of the boxes).
         stop: polled each round; True stops the search (``timeout``: another worker decided the case).
-        max_rounds, min_open: stop early (``unknown`` with ``pending`` boxes) after that many rounds, or once
-            that many boxes are open: how the caller partitions work between processes.
+        max_rounds, min_open, min_seconds: stop early (``unknown`` with ``pending`` boxes) after that many
+            rounds, or once that many boxes are open after ``min_seconds`` of search: how the caller hands the
+            work to other processes (easy cases end before it pays).
         accept: checks a candidate counterexample (residual <= 0 here); returns the point to report, or None
             to go on searching (e.g. when onnxruntime's float32 disagrees).
     """
+    begun = time.monotonic()
     rows = Rows.of(case)
     rng = np.random.default_rng(settings.seed)
     lower, upper = np.atleast_2d(lower).astype(np.float64), np.atleast_2d(upper).astype(np.float64)
@@ -235,9 +241,10 @@ def search(
 
     if consider((lower + upper) / 2):
         return Outcome("sat", found, 0)
-    x, r = attack(layers, rows, a_lo, a_hi, settings.attack_starts, settings.attack_steps, rng)
-    if consider(x[None]):
-        return Outcome("sat", found, 0)
+    if settings.first_attack:
+        x, r = attack(layers, rows, a_lo, a_hi, settings.attack_starts, settings.attack_steps, rng)
+        if consider(x[None]):
+            return Outcome("sat", found, 0)
 
     def bound(lo, hi, open_, focus, slopes, linear, live, warm):
         """Bound the boxes on their open disjuncts (the focus row first, then the others where it fails);
@@ -359,7 +366,8 @@ def search(
     while len(pool):
         if time.monotonic() > deadline or (stop is not None and stop()):
             return Outcome("timeout", None, boxes, (pool.lo, pool.hi))
-        if (max_rounds is not None and rounds >= max_rounds) or (min_open is not None and len(pool) >= min_open):
+        handoff = min_open is not None and len(pool) >= min_open and time.monotonic() >= begun + min_seconds
+        if (max_rounds is not None and rounds >= max_rounds) or handoff:
             return Outcome("unknown", None, boxes, (pool.lo, pool.hi))
         rounds += 1
         part, ok = children(pool.pop(settings.batch_size // 2))
@@ -374,7 +382,7 @@ def search(
             # race: descend from the best point so far, from the centres of open boxes, and from new random starts
             seeds = [best_x[None]]
             if len(pool):
-                take = rng.choice(len(pool), size=min(len(pool), 32), replace=False)
+                take = rng.choice(len(pool), size=min(len(pool), 16), replace=False)
                 seeds.append((pool.lo[take] + pool.hi[take]) / 2)
             x, r = attack(layers, rows, a_lo, a_hi, settings.attack_starts // 4, settings.attack_steps, rng,
                           np.concatenate(seeds))  # fmt: skip

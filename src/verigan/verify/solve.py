@@ -3,7 +3,8 @@
 `solve` decides each case (an input box and its disjunction, `verigan.verify.vnnlib.Case`) in turn with
 `verigan.verify.search.search`: the main process attacks and starts the proof; when the proof has more than a
 few open sub-boxes and more than one worker is asked for, the open sub-boxes are dealt out to the worker
-processes, which search their pieces to the end (the first ``sat`` stops the others). ``unsat`` needs every
+processes, which search their pieces to the end (the first ``sat`` stops the others; they skip the first
+attack, which the main process ran, and race smaller ones). ``unsat`` needs every
 piece of every case ``unsat``. A candidate counterexample is reported ``sat`` only after `Checker` accepts it:
 the input rounded to float32 (what the ONNX model computes in) lies inside the file's box, and the violation
 holds at it both in float64 (`Network.evaluate`) and in onnxruntime; the reported outputs are onnxruntime's.
@@ -14,7 +15,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,10 @@ from verigan.verify.vnnlib import Case, Property
 
 PIECES_PER_WORKER = 8
 """Open sub-boxes per worker at which the main process deals the proof out (finer pieces balance the load)."""
+
+HANDOFF_SECONDS = 2.0
+"""The main process searches alone this long before dealing out: most instances end sooner, and a hand-off
+costs a bound of each piece again and the workers' own attacks."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +113,20 @@ def _init_worker(stop) -> None:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
+def _warm(_) -> None:
+    """Load the compiled kernel in a new worker (its numba cache), so that no instance pays for it."""
+    rng = np.random.default_rng(0)
+    net = Network((rng.normal(size=(4, 2)), rng.normal(size=(1, 4))), (np.zeros(4), np.zeros(1)))
+    case = Case(np.zeros(2), np.ones(2), (_never(1),))
+    search(Layers.of(net), case, np.zeros((1, 2)), np.ones((1, 2)), deadline=time.monotonic() + 60)
+
+
+def _never(m: int):
+    from verigan.verify.vnnlib import Conjunction
+
+    return Conjunction(np.zeros((1, m)), np.array([-1.0]), np.zeros(1, dtype=bool))
+
+
 def _piece(key, network, onnx_path, case, lower, upper, deadline, settings) -> tuple[Outcome, Counterexample | None]:
     """A worker's task: search the sub-boxes ``lower, upper`` of ``case`` to the end (or the deadline, or a stop)."""
     if _CACHE.get("key") != key:
@@ -149,6 +168,7 @@ class Workers:
             ctx = multiprocessing.get_context("spawn")
             self.stop = ctx.Event()
             self.pool = ctx.Pool(n, initializer=_init_worker, initargs=(self.stop,))
+            self.pool.map(_warm, range(n), chunksize=1)
 
     def close(self) -> None:
         if self.pool is not None:
@@ -207,6 +227,7 @@ def solve_case(
         attack_box=(case.lower, case.upper),
         accept=accept,
         min_open=PIECES_PER_WORKER * workers.n if parallel else None,
+        min_seconds=HANDOFF_SECONDS,
     )
     if first.result != "unknown" or first.pending is None:
         return first.result, found.get("cx"), first.boxes
@@ -225,7 +246,7 @@ def solve_case(
                 plo[i::n_pieces],
                 phi[i::n_pieces],
                 deadline,
-                SearchSettings(**{**settings.__dict__, "seed": settings.seed + 1 + i}),
+                replace(settings, seed=settings.seed + 1 + i, first_attack=False),
             ),
         )  # fmt: skip
         for i in range(n_pieces)
