@@ -32,9 +32,17 @@ from verigan.verify.vnnlib import Case
 RESULTS = ("sat", "unsat", "timeout", "unknown", "error")
 
 
+BRANCHING = ("mixed", "attribution", "sensitivity", "linear")
+"""Branching scores: `verigan.optimize.bab.branching_score`'s three, and ``"linear"``: ``|direction| * width``
+(the linear bound's dependence on each input, as α,β-CROWN's input split)."""
+
+
 @dataclass(frozen=True)
 class SearchSettings:
-    """Knobs of the search. ``attack_starts`` random starts of the first attack (skipped without
+    """Knobs of the search. ``alpha_steps``: the slope search on each sub-box's focus constraint (the one nearest
+    excluding it, tried first); ``other_alpha_steps`` on the others, bounded only where the focus fails (0: CROWN's
+    slopes; twice the sub-boxes per second on ACAS Xu N_3_3 property 2 for a few percent more of them elsewhere).
+    ``attack_starts`` random starts of the first attack (skipped without
     ``first_attack``); the racing attacks every ``attack_every`` rounds take a quarter as many, plus the best
     point so far and 16 open boxes' centres."""
 
@@ -44,6 +52,8 @@ class SearchSettings:
     attack_steps: int = 40
     attack_every: int = 16
     first_attack: bool = True
+    branching: str = BRANCHING[0]
+    other_alpha_steps: int = 0
     seed: int = 0
 
 
@@ -285,7 +295,7 @@ def search(
                     lo[b],
                     hi[b],
                     -rows.A[r],
-                    settings.alpha_steps,
+                    settings.alpha_steps if stage == 0 else settings.other_alpha_steps,
                     rows.limit[r],
                     True,
                     slopes[b, g] if warm else None,
@@ -302,7 +312,7 @@ def search(
                 focus[bb, gg] = r[better]
                 slopes[bb, gg] = ob.slopes[better]
                 linear[bb, gg] = np.concatenate([ob.direction, ob.offset[:, None]], axis=1)[better]
-                sc = branching_score("mixed", ob.attribution, ob.gradient * (hi[b] - lo[b]))
+                sc = _score(settings.branching, ob, hi[b] - lo[b])
                 scores[bb, gg] = sc[better]
             open_ = open_ & ~(gap < 0)
         # a box's branching score: its open disjunct furthest from exclusion, at that disjunct's best row
@@ -389,6 +399,12 @@ def search(
             if consider(x[None]):
                 return Outcome("sat", found, boxes)
     return Outcome("unsat", None, boxes)
+
+
+def _score(rule: str, ob, width: Array) -> Array:
+    if rule == "linear":
+        return np.abs(ob.direction) * width
+    return branching_score(rule, ob.attribution, ob.gradient * width)
 
 
 def _inherited(linear: Array, lo: Array, hi: Array) -> Array:
