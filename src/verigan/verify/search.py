@@ -42,6 +42,9 @@ class SearchSettings:
     """Knobs of the search. ``alpha_steps``: the slope search on each sub-box's focus constraint (the one nearest
     excluding it, tried first); ``other_alpha_steps`` on the others, bounded only where the focus fails (0: CROWN's
     slopes; twice the sub-boxes per second on ACAS Xu N_3_3 property 2 for a few percent more of them elsewhere).
+    ``full_every``: once the other constraints have excluded less than ``full_share`` of the sub-boxes they were
+    bounded on, they are bounded on a sub-box only every that many generations (on ACAS Xu properties 2 and 3
+    they excluded 0.1-8 % of the sub-boxes the focus did not, for three bounds each).
     ``attack_starts`` random starts of the first attack (skipped without
     ``first_attack``); the racing attacks every ``attack_every`` rounds take a quarter as many, plus the best
     point so far and 16 open boxes' centres."""
@@ -54,6 +57,8 @@ class SearchSettings:
     first_attack: bool = True
     branching: str = BRANCHING[0]
     other_alpha_steps: int = 0
+    full_every: int = 3
+    full_share: float = 0.05
     seed: int = 0
 
 
@@ -175,8 +180,9 @@ class _Pool:
         self.linear = np.empty((0, d, n + 1))
         self.live = np.empty((0, width), dtype=bool)
         self.dim = np.empty(0, dtype=np.int64)
+        self.age = np.empty(0, dtype=np.int64)
 
-    names = ("lo", "hi", "open", "focus", "slopes", "linear", "live", "dim")
+    names = ("lo", "hi", "open", "focus", "slopes", "linear", "live", "dim", "age")
 
     def __len__(self):
         return self.lo.shape[0]
@@ -229,6 +235,7 @@ def search(
     n, d, width = lower.shape[1], rows.n_groups, layers.hidden_width
     a_lo, a_hi = attack_box if attack_box is not None else (lower.min(axis=0), upper.max(axis=0))
     pool = _Pool(n, d, width)
+    tried = [0, 0]  # sub-boxes the other constraints excluded, of those they were bounded on
     boxes = 0
     best_x, best_r, found = None, np.inf, None
 
@@ -256,8 +263,9 @@ def search(
         if consider(x[None]):
             return Outcome("sat", found, 0)
 
-    def bound(lo, hi, open_, focus, slopes, linear, live, warm):
-        """Bound the boxes on their open disjuncts (the focus row first, then the others where it fails);
+    def bound(lo, hi, open_, focus, slopes, linear, live, warm, full):
+        """Bound the boxes on their open disjuncts (the focus row first, then, on the boxes marked ``full``, the
+        others where it fails);
         returns the open flags, focus rows, slopes, linear bounds, live neurons, branching scores and the
         corners minimising the linear bounds (candidate points)."""
         nonlocal boxes
@@ -279,6 +287,7 @@ def search(
                 if stage == 0:
                     pairs.append(np.stack([on, np.full(on.size, g), focus[on, g]], axis=1))
                 else:
+                    on = on[full[on]]
                     for r in np.flatnonzero(rows.group == g):
                         sel = on[parent_focus[on, g] != r]
                         pairs.append(np.stack([sel, np.full(sel.size, g), np.full(sel.size, r)], axis=1))
@@ -314,7 +323,11 @@ def search(
                 linear[bb, gg] = np.concatenate([ob.direction, ob.offset[:, None]], axis=1)[better]
                 sc = _score(settings.branching, ob, hi[b] - lo[b])
                 scores[bb, gg] = sc[better]
+            entering = open_.any(axis=1).sum()
             open_ = open_ & ~(gap < 0)
+            if stage == 1:
+                tried[0] += entering - open_.any(axis=1).sum()
+                tried[1] += entering
         # a box's branching score: its open disjunct furthest from exclusion, at that disjunct's best row
         far = np.argmax(np.where(open_, gap, -np.inf), axis=1)
         score = scores[np.arange(k), far]
@@ -336,9 +349,13 @@ def search(
 
     def settle(part, warm=True):
         """Bound boxes, drop the excluded ones, choose the split input of the others and push them."""
+        # the other constraints on every failing sub-box while they pay (exclude enough of those they are tried
+        # on), else every full_every generations
+        every = 1 if tried[1] < 200 or tried[0] > settings.full_share * tried[1] else settings.full_every
+        full = part["age"] + 1 >= every
         open_, focus, slopes, linear, live, score, corners = bound(
             part["lo"], part["hi"], part["open"].copy(), part["focus"].copy(), part["slopes"].copy(),
-            part["linear"].copy(), part["live"], warm
+            part["linear"].copy(), part["live"], warm, full
         )  # fmt: skip
         keep = open_.any(axis=1)
         lo, hi = part["lo"][keep], part["hi"][keep]
@@ -355,6 +372,7 @@ def search(
             linear=linear[keep],
             live=live[keep],
             dim=np.argmax(s, axis=1),
+            age=np.where(full, 0, part["age"] + 1)[keep],
         )
         return np.concatenate(points)
 
@@ -368,6 +386,7 @@ def search(
         linear=np.zeros((k0, d, n + 1)),
         live=np.ones((k0, width), dtype=bool),
         dim=np.zeros(k0, dtype=np.int64),
+        age=np.full(k0, settings.full_every, dtype=np.int64),
     )
     root["linear"][:, :, n] = np.inf
     if consider(settle(root, warm=False)):
