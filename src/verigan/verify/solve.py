@@ -164,6 +164,7 @@ class Workers:
     def __init__(self, n: int):
         self.n = n
         self.pool = None
+        _warm(0)  # this process searches too: its first instance should not pay for loading (or compiling) the kernel
         if n > 1:
             ctx = multiprocessing.get_context("spawn")
             self.stop = ctx.Event()
