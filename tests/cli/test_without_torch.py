@@ -36,7 +36,7 @@ def _verigan(*argv, cwd=None):
 
 
 def test_every_module_but_training_imports_without_torch():
-    """Nor onnxruntime (only the tests use it: the `test` extra)."""
+    """Nor onnxruntime at import time (`verigan verify` imports it where it checks a counterexample)."""
     names = [m.name for m in pkgutil.walk_packages(verigan.__path__, "verigan.") if m.name not in TORCH_MODULES]
     assert "verigan.cli.run" in names and "verigan.networks.torch" in names
     code = BLOCK.format(missing=("torch", "onnxruntime"))
