@@ -2,7 +2,7 @@
 
 ``paper`` follows Table I of Katz et al. (DASC 2021): 10,000 examples, batch 256, learning rate 7e-4,
 750 epochs of the full-width conditional DCGAN; meant for a GPU. ``cpu`` is what made the shipped
-weights on a shared 2-core CPU (about 13 minutes for all four stages, see below). ``smoke`` runs the
+weights on a shared 2-core CPU (about 15 minutes for all four stages on an idle machine, see below). ``smoke`` runs the
 whole chain in seconds with tiny widths, for tests and quick checks.
 
 The ``cpu`` trade-off, measured (sampled recall at r_max = 1 of the DCGAN teacher on held-out renders):
@@ -14,6 +14,10 @@ The ``cpu`` trade-off, measured (sampled recall at r_max = 1 of the DCGAN teache
 * the adversarial epochs after it, at G's learning rate 1e-4, undo that (0.88 to 0.30 in 5 epochs); at
   2e-5 with D at 7e-4 they keep it (0.995 after 10 epochs) while D becomes the trained discriminator that
   distillation needs. The price: G uses z little (near-identical rows in the sample grids).
+* but even at 2e-5 they shift G's conditioning near the centreline: the controller read its images 3-6° off
+  in θ there, and closed loops on generated images settled about 1.1 m from those on renders. So ``cpu`` now
+  freezes G in the adversarial epochs (``lr = 0``: only D learns, which is what distillation needs) after 40
+  L1 epochs: the gap fell to at most 0.93 m (`bench/shipped_networks.py`, `bench/README.md`, session 9).
 """
 
 from __future__ import annotations
@@ -115,12 +119,12 @@ PROFILES: dict[str, Profile] = {
         gan=GanConfig(
             epochs=10,
             batch_size=64,
-            lr=2e-5,
+            lr=0.0,
             d_lr=7e-4,
             g_channels=128,
             d_width=8,
             grid_every=5,
-            pretrain_epochs=30,
+            pretrain_epochs=40,
             pretrain_lr=7e-4,
         ),
         distill=DistillConfig(
