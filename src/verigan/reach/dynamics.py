@@ -86,14 +86,7 @@ def successor_boxes(
             f"{_cell(lower[k], upper[k])} with φ ∈ [{phi_min[k]:g}, {phi_max[k]:g}]°: "
             "the successor box rule needs tan φ increasing"
         )
-    p_lo, t_lo = lower[idx, 0], lower[idx, 1]
-    p_hi, t_hi = upper[idx, 0], upper[idx, 1]
-    f_lo, f_hi = phi_min[idx], phi_max[idx]
-    worst = np.maximum(np.abs(t_lo), np.abs(t_hi))
-    for _ in range(SUBSTEPS):
-        p_lo, t_lo = substep(p_lo, t_lo, f_lo)
-        p_hi, t_hi = substep(p_hi, t_hi, f_hi)
-        worst = np.maximum(worst, np.maximum(np.abs(t_lo), np.abs(t_hi)))
+    (p_lo, t_lo), (p_hi, t_hi), worst = corner_step(lower[idx], upper[idx], phi_min[idx], phi_max[idx])
     bad_theta = ~(worst < 90.0)
     if bad_theta.any():
         k = idx[np.flatnonzero(bad_theta)[0]]
@@ -106,6 +99,20 @@ def successor_boxes(
     next_lower[idx, 0], next_lower[idx, 1] = p_lo - margin, t_lo - margin
     next_upper[idx, 0], next_upper[idx, 1] = p_hi + margin, t_hi + margin
     return next_lower, next_upper
+
+
+def corner_step(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[tuple, tuple, Array]:
+    """One control step of the corner rule on boxes ``(K, 2)``: the lower corner under φ_min and the upper
+    under φ_max for `SUBSTEPS` substeps; returns ``((p_lo, θ_lo), (p_hi, θ_hi), worst)``, ``worst`` the largest
+    corner |θ| along the way (the rule is sound only while it stays below 90°, and |φ| < 90°)."""
+    p_lo, t_lo = lower[:, 0], lower[:, 1]
+    p_hi, t_hi = upper[:, 0], upper[:, 1]
+    worst = np.maximum(np.abs(t_lo), np.abs(t_hi))
+    for _ in range(SUBSTEPS):
+        p_lo, t_lo = substep(p_lo, t_lo, phi_min)
+        p_hi, t_hi = substep(p_hi, t_hi, phi_max)
+        worst = np.maximum(worst, np.maximum(np.abs(t_lo), np.abs(t_hi)))
+    return (p_lo, t_lo), (p_hi, t_hi), worst
 
 
 def _cell(lower: Array, upper: Array) -> str:

@@ -45,7 +45,7 @@ from verigan._errors import ProblemError
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.reach import p1, p2
 from verigan.reach.cells import RUNWAY_HALF_WIDTH, ControlTable, Grid
-from verigan.reach.dynamics import SUBSTEPS, substep
+from verigan.reach.dynamics import corner_step
 from verigan.reach.successors import GRID_EXITS, SuccessorGraph, from_table
 
 METHODS = ("paper", "subcell", "unrolled")
@@ -113,14 +113,7 @@ def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tu
     valid = np.isfinite(phi_min) & np.isfinite(phi_max) & np.isfinite(lower).all(1) & np.isfinite(upper).all(1)
     valid &= (np.abs(np.where(valid, phi_min, 0.0)) < 90.0) & (np.abs(np.where(valid, phi_max, 0.0)) < 90.0)
     idx = np.flatnonzero(valid)
-    p_lo, t_lo = lower[idx, 0], lower[idx, 1]
-    p_hi, t_hi = upper[idx, 0], upper[idx, 1]
-    f_lo, f_hi = phi_min[idx], phi_max[idx]
-    worst = np.maximum(np.abs(t_lo), np.abs(t_hi))
-    for _ in range(SUBSTEPS):
-        p_lo, t_lo = substep(p_lo, t_lo, f_lo)
-        p_hi, t_hi = substep(p_hi, t_hi, f_hi)
-        worst = np.maximum(worst, np.maximum(np.abs(t_lo), np.abs(t_hi)))
+    (p_lo, t_lo), (p_hi, t_hi), worst = corner_step(lower[idx], upper[idx], phi_min[idx], phi_max[idx])
     ok = worst < 90.0
     valid[idx[~ok]] = False
     next_lower = np.full(lower.shape, np.nan)
