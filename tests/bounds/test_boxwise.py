@@ -27,15 +27,16 @@ def _hidden_preactivations(layers, x):
 
 @pytest.mark.parametrize("steps", [0, 3])
 def test_kernel_matches_the_numpy_reference(rng, steps):
-    """Same DeepZ + CROWN bounds as `Enclosure.objective_upper` on the float32 DeepZ pass, up to the rounding
-    radius the kernel counts per box (never more than a small share of the gap to the centre's value)."""
+    """Same DeepZ + CROWN bounds as `Enclosure.objective_upper` on the float32 DeepZ pass with its interval pass,
+    up to the rounding radius the kernel counts per box (never more than a small share of the gap to the
+    centre's value)."""
     for seed in range(6):
         net = random_network(np.random.default_rng(seed), [3, 12, 10, 8, 2])
         layers = Layers.of(net)
         lo, hi = _boxes(rng, 3, 40, 0.3)
         c = rng.standard_normal((40, 2))
         ob = objective_upper(layers, lo, hi, c, steps)
-        ref = Enclosure(layers, lo, hi, propagate_zonotope(layers, lo, hi, np.float32, interval=False))
+        ref = Enclosure(layers, lo, hi, propagate_zonotope(layers, lo, hi, np.float32))
         rb = ref.objective_upper(c, steps)
         centre = (net.evaluate((lo + hi) / 2) * c).sum(axis=1)
         assert np.all(np.abs(ob.bound - rb.bound) <= 0.02 * (rb.bound - centre) + 1e-9)

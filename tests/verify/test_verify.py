@@ -146,7 +146,8 @@ def _acasxu(name):
 @pytest.mark.parametrize("net, prop", [("1_1", 1), ("1_1", 4), ("3_6", 3)])
 def test_acasxu_unsat_instances(net, prop):
     onnx = _acasxu(f"ACASXU_run2a_{net}_batch_2000.onnx")
-    v = solve(load_onnx(onnx), load_vnnlib(_acasxu(f"prop_{prop}.vnnlib")), onnx_path=onnx, timeout=60)
+    # the benchmark's own limit: the first instance of a fresh checkout also compiles the kernel for its depth
+    v = solve(load_onnx(onnx), load_vnnlib(_acasxu(f"prop_{prop}.vnnlib")), onnx_path=onnx, timeout=116)
     assert v.result == "unsat"
 
 

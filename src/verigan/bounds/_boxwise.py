@@ -7,7 +7,9 @@ box and layer it gathers the weights between *its* live inputs and *its* candida
 a box's candidates is dead on it: `objective_upper`'s ``candidates``), and on them runs, in order:
 
 * DeepZ with float32 generators and the rounding radius of `verigan.bounds.zonotope` (the same arithmetic;
-  Higham's ``γ`` counts the terms a box actually sums, the dropped ones being exact zeros);
+  Higham's ``γ`` counts the terms a box actually sums, the dropped ones being exact zeros), with the interval
+  pass alongside as there (each pre-activation bound the tighter of the two; on ACAS Xu's small sub-boxes the
+  interval pass leaves a fraction of the last layer's neurons unstable);
 * CROWN's backward pass with the adaptive lower lines (float64), then, where that bound exceeds ``above``,
   the α-CROWN slope search (projected Adam in float32, as `_Rows.search_slopes`; its result is only a choice
   of slopes, every one sound) and the float64 bound with the slopes found; the better bound is kept;
@@ -29,6 +31,9 @@ from verigan.bounds.zonotope import input_half_widths
 
 _UNIT = float(np.finfo(np.float32).eps) / 2
 """Unit roundoff of the float32 generators."""
+
+_UNIT64 = float(np.finfo(np.float64).eps) / 2
+"""Unit roundoff of float64 (the interval pass's sums)."""
 
 _FAST = {"reassoc", "contract"}
 """Fast-math flags of the backward passes: sums in any order and fused multiply-adds, as BLAS takes them (the
@@ -71,6 +76,12 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
     fresh_pos, fresh_mu = np.empty(0, dtype=np.int64), np.empty(0, dtype=np.float32)
     inv = np.empty(max(n, len(upper)), dtype=np.int64)
     c_new, e_new, total = scratch[0], scratch[1], scratch[2]
+    # the interval pass alongside (post-activation bounds ``[i_lo, i_hi]`` of the previous layer's candidates):
+    # its pre-activation bounds intersect the zonotope's, which on small boxes leaves far fewer neurons unstable
+    i_lo, i_hi, i_c, i_r, i_s = scratch[3], scratch[4], scratch[5], scratch[6], scratch[7]
+    for j in range(n):
+        i_lo[j] = mid[b, j] - half[b, j]
+        i_hi[j] = mid[b, j] + half[b, j]
     count, at, n_in, m = 0, 0, 0, n
     for k in range(n_layers):
         w_t, bias = wt64[k], biases[k]
@@ -107,13 +118,20 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
         for jj in range(m):
             c_new[jj] = bias[cand[cs[k] + jj]]
             e_new[jj] = 0.0
+            i_c[jj] = bias[cand[cs[k] + jj]]
+            i_r[jj] = 0.0
+            i_s[jj] = abs(bias[cand[cs[k] + jj]])
         for i in range(n_live):
             p = in_pos[ins[k] + i]
             ci, ei = centre[p], error[p] + gamma * radius[p]
+            im, ir, ia = (i_lo[p] + i_hi[p]) / 2, (i_hi[p] - i_lo[p]) / 2, abs(i_lo[p]) + abs(i_hi[p])
             row = ws[k] + i * m
             for jj in range(m):
                 c_new[jj] += w64[row + jj] * ci
                 e_new[jj] += abs(w64[row + jj]) * ei
+                i_c[jj] += w64[row + jj] * im
+                i_r[jj] += abs(w64[row + jj]) * ir
+                i_s[jj] += abs(w64[row + jj]) * ia
         # the dense rows' product by BLAS (any summation order is covered by γ), the fresh rows' one term each
         dense = rows - n_fresh
         a_local = np.empty((dense, n_live), dtype=np.float32)
@@ -131,10 +149,13 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
             for jj in range(m):
                 g_out[dense + f, jj] = v * w_local[i, jj]
         if last:
-            out_centre, out_error, out_gen = out
+            out_centre, out_error, out_gen, out_lo, out_hi = out
+            slack64 = _gamma(n_live + 4, _UNIT64)
             for jj in range(m):
                 out_centre[jj] = c_new[jj]
                 out_error[jj] = e_new[jj]
+                i_err = i_r[jj] + slack64 * i_s[jj]
+                out_lo[jj], out_hi[jj] = i_c[jj] - i_err, i_c[jj] + i_err
                 for r in range(rows):
                     out_gen[r, jj] = g_out[r, jj]
             cs[k + 1] = count
@@ -149,10 +170,14 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
             for jj in range(m):
                 total[jj] += abs(np.float64(g_out[r, jj]))
         n_unstable = 0
+        # the interval pass's float64 sums err by at most γ of the magnitudes summed (|mid| + rad <= |lo| + |hi|)
+        slack64 = _gamma(n_live + 4, _UNIT64)
         for jj in range(m):
             p = cs[k] + jj
             rad = total[jj] * grow
             lo, hi = c_new[jj] - rad - e_new[jj], c_new[jj] + rad + e_new[jj]
+            i_err = i_r[jj] + slack64 * i_s[jj]
+            lo, hi = max(lo, i_c[jj] - i_err), min(hi, i_c[jj] + i_err)
             pre_l[p], pre_u[p] = lo, hi
             if lo < 0 and hi > 0:
                 n_unstable += 1
@@ -178,6 +203,7 @@ def _deepz(b, mid, half, dims, candidates, use_candidates, offsets, wt64, biases
             error[jj] = lam * e_new[jj] + 2 * unit * rad
             radius[jj] = rad * (1 + 2 * unit)
             upper[jj] = hi
+            i_lo[jj], i_hi[jj] = max(lo, 0.0), max(hi, 0.0)
             if unstable:
                 fresh_pos[n_fresh], fresh_mu[n_fresh] = jj, np.float32(mu)
                 n_fresh += 1
@@ -387,9 +413,9 @@ def _boxes(
     pre_l, pre_u = np.zeros(total_cand), np.zeros(total_cand)
     in_gen = np.empty((d, total_cand), dtype=np.float32)
     centre, error, radius, upper_prev = np.zeros(widest), np.zeros(widest), np.zeros(widest), np.zeros(widest)
-    scratch = np.zeros((3, widest))
+    scratch = np.zeros((8, widest))
     buf = (cand, cs, in_pos, ins, w64, ws, pre_l, pre_u, in_gen, centre, error, radius, upper_prev, scratch)
-    out_centre, out_error = np.zeros(n_out), np.zeros(n_out)
+    out_centre, out_error, out_lo, out_hi = np.zeros(n_out), np.zeros(n_out), np.zeros(n_out), np.zeros(n_out)
     out_gen = np.empty((d + hidden, n_out), dtype=np.float32)
     kind = np.zeros(total_cand, dtype=np.int64)
     s64, t64, a64, tuned = np.zeros(total_cand), np.zeros(total_cand), np.zeros(total_cand), np.zeros(total_cand)
@@ -416,7 +442,7 @@ def _boxes(
             biases,
             unit,
             buf,
-            (out_centre, out_error, out_gen),
+            (out_centre, out_error, out_gen, out_lo, out_hi),
         )
         size = cs[n_layers - 1]
         # the output zonotope's upper bound of c . y (and its rounding radius)
@@ -429,7 +455,13 @@ def _boxes(
             for o in range(n_out):
                 acc += np.float64(out_gen[r, o]) * cb[o]
             zono += abs(acc)
-        zono_out[b] = zono
+        # and the interval pass's (its sum of n_out terms rounded up by γ of their magnitudes)
+        box_bound, box_mag = 0.0, 0.0
+        for o in range(n_out):
+            term = max(cb[o] * out_lo[o], cb[o] * out_hi[o])
+            box_bound += term
+            box_mag += abs(term)
+        zono_out[b] = min(zono, box_bound + _gamma(n_out, _UNIT64) * box_mag)
         for k in range(n_layers - 1):
             for p in range(cs[k], cs[k + 1]):
                 lo, hi = pre_l[p], pre_u[p]

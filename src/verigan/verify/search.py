@@ -10,8 +10,8 @@ input with the largest branching score (`verigan.optimize.bab.branching_score`, 
 disjunct's most promising constraint. ``unsat`` is returned only when the partition is exhausted.
 
 Meanwhile concrete points (sub-box centres, the corners that minimise the linear bounds, and projected-gradient
-descents of the disjuncts' residual ``max_i (a_i . f(x) - b_i)`` from random starts and from the best points so
-far) are evaluated; a point with residual <= 0 is a candidate counterexample, which the caller checks
+descents of the disjuncts' residual ``max_i (a_i . f(x) - b_i)`` from the best of many random points, some on
+the box's faces, and from the best points so far) are evaluated; a point with residual <= 0 is a candidate counterexample, which the caller checks
 (`verigan.verify.check`) before reporting ``sat``.
 """
 
@@ -45,7 +45,8 @@ class SearchSettings:
     ``full_every``: once the other constraints have excluded less than ``full_share`` of the sub-boxes they were
     bounded on, they are bounded on a sub-box only every that many generations (on ACAS Xu properties 2 and 3
     they excluded 0.1-8 % of the sub-boxes the focus did not, for three bounds each).
-    ``attack_starts`` random starts of the first attack (skipped without
+    ``attack_starts`` starts of the first attack, the best of ``attack_oversample`` times as many random
+    points (`attack`; skipped without
     ``first_attack``); the racing attacks every ``attack_every`` rounds take a quarter as many, plus the best
     point so far and 16 open boxes' centres."""
 
@@ -54,6 +55,7 @@ class SearchSettings:
     attack_starts: int = 256
     attack_steps: int = 40
     attack_every: int = 16
+    attack_oversample: int = 64
     first_attack: bool = True
     branching: str = BRANCHING[0]
     other_alpha_steps: int = 0
@@ -153,11 +155,20 @@ def descend(layers: Layers, rows: Rows, lower: Array, upper: Array, x: Array, gr
     return x, value
 
 
-def attack(layers, rows, lower, upper, starts, steps, rng, seeds=None):
-    """Descents from ``starts`` random points (and ``seeds``), each on every disjunct; the best point found
-    and its residual (min over disjuncts)."""
+def attack(layers, rows, lower, upper, starts, steps, rng, seeds=None, oversample=1):
+    """Descents from the ``starts`` best of ``starts * oversample`` random points (and from ``seeds``), each on
+    every disjunct; the best point found and its residual (min over disjuncts).
+
+    With ``oversample > 1`` a quarter of the random points' coordinates lie on a face of the box: the
+    violations of near-ties can be narrow and on a face (ACAS Xu N_1_9 property 7: residuals of -4e-4 on
+    outputs near -0.02, with the first input at its bound), where descents from uniform random starts did not
+    reach in 116 s and sampling faces first finds them in a fraction of a second."""
     n = lower.size
-    x = lower + rng.random((starts, n)) * (upper - lower)
+    x = lower + rng.random((starts * oversample, n)) * (upper - lower)
+    if oversample > 1:
+        face = rng.random(x.shape) < 0.25
+        x = np.where(face, np.where(rng.random(x.shape) < 0.5, lower, upper), x)
+        x = x[np.argsort(rows.residuals(forward(layers, x)).min(axis=1), kind="stable")[:starts]]
     if seeds is not None and len(seeds):
         x = np.concatenate([seeds, x])
     x = np.repeat(x, rows.n_groups, axis=0)
@@ -259,7 +270,8 @@ def search(
     if consider((lower + upper) / 2):
         return Outcome("sat", found, 0)
     if settings.first_attack:
-        x, r = attack(layers, rows, a_lo, a_hi, settings.attack_starts, settings.attack_steps, rng)
+        x, r = attack(layers, rows, a_lo, a_hi, settings.attack_starts, settings.attack_steps, rng,
+                      oversample=settings.attack_oversample)  # fmt: skip
         if consider(x[None]):
             return Outcome("sat", found, 0)
 
@@ -415,7 +427,7 @@ def search(
                 take = rng.choice(len(pool), size=min(len(pool), 16), replace=False)
                 seeds.append((pool.lo[take] + pool.hi[take]) / 2)
             x, r = attack(layers, rows, a_lo, a_hi, settings.attack_starts // 4, settings.attack_steps, rng,
-                          np.concatenate(seeds))  # fmt: skip
+                          np.concatenate(seeds), settings.attack_oversample)  # fmt: skip
             if consider(x[None]):
                 return Outcome("sat", found, boxes)
     return Outcome("unsat", None, boxes)
