@@ -11,8 +11,8 @@ disjunct's most promising constraint. ``unsat`` is returned only when the partit
 
 Meanwhile concrete points (sub-box centres, the corners that minimise the linear bounds, and projected-gradient
 descents of the disjuncts' residual ``max_i (a_i . f(x) - b_i)`` from the best of many random points, some on
-the box's faces, and from the best points so far) are evaluated; a point with residual <= 0 is a candidate counterexample, which the caller checks
-(`verigan.verify.check`) before reporting ``sat``.
+the box's faces, and from the best points so far) are evaluated; a point with residual <= 0 is a candidate
+counterexample, which the caller checks (`verigan.verify.check`) before reporting ``sat``.
 """
 
 from __future__ import annotations
