@@ -143,25 +143,29 @@ def _acasxu(name):
     return path
 
 
-@pytest.mark.parametrize("net, prop", [("1_1", 1), ("1_1", 4), ("3_6", 3)])
+@pytest.mark.parametrize("net, prop", [("1_1", 1), ("1_1", 4), ("3_6", 3), ("3_3", 2)])
 def test_acasxu_unsat_instances(net, prop):
+    """N_3_3 property 2 is a near-tie of three outputs: its sub-boxes are excluded only with the interval pass
+    beside DeepZ (without it, a timeout)."""
     onnx = _acasxu(f"ACASXU_run2a_{net}_batch_2000.onnx")
     # the benchmark's own limit: the first instance of a fresh checkout also compiles the kernel for its depth
     v = solve(load_onnx(onnx), load_vnnlib(_acasxu(f"prop_{prop}.vnnlib")), onnx_path=onnx, timeout=116)
     assert v.result == "unsat"
 
 
-def test_acasxu_sat_instance_counterexample(tmp_path):
-    """N_2_1 violates property 2; the counterexample file reads back and holds in onnxruntime."""
-    onnx, vnnlib = _acasxu("ACASXU_run2a_2_1_batch_2000.onnx"), _acasxu("prop_2.vnnlib")
+@pytest.mark.parametrize("net, prop", [("2_1", 2), ("1_9", 7)])
+def test_acasxu_sat_instance_counterexample(tmp_path, net, prop):
+    """N_2_1 violates property 2, N_1_9 property 7 (narrowly, on a face of the box: found by the sampling of
+    faces, a timeout without); the counterexample file reads back and holds in onnxruntime."""
+    onnx, vnnlib = _acasxu(f"ACASXU_run2a_{net}_batch_2000.onnx"), _acasxu(f"prop_{prop}.vnnlib")
     out = tmp_path / "cx.txt"
     assert main(["verify", str(onnx), str(vnnlib), "--counterexample", str(out), "--workers", "1"]) == 0
     text = out.read_text()
     pairs = dict(p.strip("() ").split() for p in text.strip()[1:-1].split("\n"))
     x = np.array([float(pairs[f"X_{i}"]) for i in range(5)])
     y = np.array([float(pairs[f"Y_{j}"]) for j in range(5)])
-    case = load_vnnlib(vnnlib).cases[0]
-    assert np.all((x >= case.lower) & (x <= case.upper))
+    cases = load_vnnlib(vnnlib).cases
+    case = next(c for c in cases if np.all((x >= c.lower) & (x <= c.upper)))
     import onnxruntime as ort
 
     s = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
