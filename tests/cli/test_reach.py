@@ -239,3 +239,33 @@ def test_reach_unwritable_out_is_one_line(tmp_path, bounds, capsys):
     _one_line_error(
         capsys, ["--bounds", str(path), "--out", str(tmp_path / "taken.npz"), "--no-figures"], "cannot write"
     )
+
+
+def test_reach_refine_passes_every_search_setting(tmp_path, monkeypatch):
+    """``--refine`` hands the verifier the whole search: every option given, none back at its default (it used
+    to forward tol and max_splits only, so branching and alpha_steps silently fell back)."""
+    import verigan.optimize
+    from tests.reach._tables import affine_network, corner_bounds, verified_table
+    from verigan.networks.nnet import save_nnet
+    from verigan.optimize import Search
+
+    seen = []
+
+    def spy(network, lower, upper, search=None, **kwargs):
+        seen.append(search)
+        return corner_bounds(network, lower, upper, **kwargs)
+
+    monkeypatch.setattr(verigan.optimize, "control_bounds", spy)
+    g = grid(p=(-11, 11, 8), theta=(-30, 30, 8))
+    net = affine_network(latent_weight=2.0)
+    t = verified_table(g, net)
+    path = write_bounds(tmp_path / "b.npz", g, t.phi_min.reshape(g.shape), t.phi_max.reshape(g.shape))
+    save_nnet(net.then_affine(np.array([[1.0], [0.0]])), tmp_path / "full.nnet")
+    settings = ["--tol", "0.5", "--max-splits", "7", "--branching", "widest", "--alpha-steps", "0"]
+    settings += ["--batch-size", "16", "--max-active", "3", "--splits-per-round", "2"]
+    args = ["reach", "--bounds", str(path), "--out", str(tmp_path / "r.npz"), "--refine", "1"]
+    args += ["--network", str(tmp_path / "full.nnet"), "--coeffs", "1", "0", "--no-figures", *settings]
+    assert main(args) == 0
+    want = Search(tol=0.5, max_splits=7, branching="widest", alpha_steps=0, batch_size=16, max_active=3,
+                  splits_per_round=2)  # fmt: skip
+    assert seen and all(s == want for s in seen), seen

@@ -243,3 +243,23 @@ def test_a_foreign_or_corrupt_chunk_is_named(tmp_path):
     (store.folder(summary["bounds"]["store_key"]) / "chunk-00001.npz").write_bytes(b"garbage")
     with pytest.raises(StoreError, match="chunk-00001.npz: unreadable store chunk"):
         run(problem, tmp_path / "out")
+
+
+def test_every_search_setting_of_the_problem_reaches_the_bounds(tmp_path):
+    """The `[settings]` search fields go to `control_bounds` whole (branching and alpha_steps included)."""
+    from verigan.optimize import Search
+
+    extra = dict(branching="widest", alpha_steps=0, splits_per_round=2, max_splits=6, chunk_size=5)
+    problem = load_problem(write_problem(tmp_path / "p", grid=(3, 4), **extra))
+    want = Search(tol=0.01, max_splits=6, branching="widest", alpha_steps=0, splits_per_round=2)
+    assert problem.settings.search == want and problem.to_dict()["settings"]["branching"] == "widest"
+    summary = run(problem, tmp_path / "out")
+    got = _bounds(tmp_path / "out")
+    net = load_networks(problem).control
+    lower, upper = cells(problem)
+    for a in range(0, 12, 5):
+        r = control_bounds(net, lower[a : a + 5], upper[a : a + 5], want)
+        np.testing.assert_array_equal(got["phi_min"][a : a + 5], r.phi_min)
+        np.testing.assert_array_equal(got["gap_max"][a : a + 5], r.gap_max)
+    default = run(load_problem(write_problem(tmp_path / "q", grid=(3, 4), max_splits=6, chunk_size=5)), tmp_path / "o2")
+    assert default["bounds"]["store_key"] != summary["bounds"]["store_key"]

@@ -55,7 +55,7 @@ def affine_network(latent_weight=1.0):
     return Network((np.array([[latent_weight, 0.0, -0.74, -0.44]]),), (np.zeros(1),))
 
 
-def corner_bounds(network, state_lower, state_upper, *, latent_bound=0.8, tol=1e-4, max_splits=1000, progress=None):
+def corner_bounds(network, state_lower, state_upper, search=None, *, latent_bound=0.8, progress=None):
     """Stand-in for `verigan.optimize.control_bounds`: min and max over the 16 corners of the 4-D box.
 
     Exact for affine networks (the extremes of an affine function over a box lie at corners); records calls.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import math
 from pathlib import Path
 
 import click
@@ -161,3 +163,66 @@ def progress_bar():
         TimeRemainingColumn(),
         transient=False,
     )
+
+
+SEARCH_HELP = {
+    "tol": "Absolute gap (degrees) at which a bound's search stops.",
+    "max_splits": "Branch-and-bound bisections per bound.",
+    "branching": "Input to bisect: most relaxation error and smear together, most relaxation error, largest smear, "
+    "or widest.",
+    "alpha_steps": "Optimisation steps on the backward pass's lower slopes per sub-box (α-CROWN; 0: CROWN).",
+    "batch_size": "Sub-boxes per bound call.",
+    "max_active": "Bounds whose searches are in flight at once.",
+    "splits_per_round": "Sub-boxes each bound's search bisects per round (1: best-first).",
+}
+"""The command-line help of each `verigan.optimize.Search` field (``--tol`` for ``tol``)."""
+
+
+def search_options(defaults=None):
+    """One option per `verigan.optimize.Search` field (``--tol``, ``--max-splits``, ``--branching``, ...), handed
+    to the command whole: as ``search``, a `Search` over ``defaults`` (validated here: a bad value is one line
+    naming the option), or, without ``defaults``, as ``search_changes``, the fields given (for a command whose
+    defaults come from elsewhere, e.g. a problem file)."""
+    import dataclasses
+
+    from verigan.optimize.search import BRANCHING, Search
+
+    fields = dataclasses.fields(Search)
+
+    def decorate(command):
+        @functools.wraps(command)
+        def wrapper(*args, **kwargs):
+            given = {f.name: kwargs.pop(f.name) for f in fields}
+            if defaults is None:
+                kwargs["search_changes"] = {k: v for k, v in given.items() if v is not None}
+            else:
+                kwargs["search"] = make_search(defaults, given)
+            return command(*args, **kwargs)
+
+        for f in reversed(fields):
+            default = None if defaults is None else getattr(defaults, f.name)
+            kind = click.Choice(BRANCHING) if f.name == "branching" else (float if f.name == "tol" else int)
+            wrapper = click.option(
+                f"--{f.name.replace('_', '-')}",
+                type=kind,
+                default=default,
+                show_default=defaults is not None and default is not None,
+                help=SEARCH_HELP[f.name],
+            )(wrapper)
+        return wrapper
+
+    return decorate
+
+
+def make_search(base, changes: dict):
+    """``base`` (a `verigan.optimize.Search`) with ``changes`` by field name; a value out of range is one error
+    line naming its option (``--tol 0: must be positive and finite``)."""
+    from verigan.optimize.search import SearchError
+
+    try:
+        return base.replace(**changes)
+    except SearchError as e:
+        v = e.value
+        what = "must be finite" if isinstance(v, float) and not math.isfinite(v) else e.what
+        shown = f"{v:g}" if isinstance(v, float) else str(v)
+        raise InputError(f"--{e.field.replace('_', '-')} {shown}: {what}") from None

@@ -11,10 +11,16 @@ import click
 import numpy as np
 
 from verigan._errors import InputError, StoreError
-from verigan.bounds.linear import ALPHA_STEPS
-from verigan.cli._options import load_network, network_conventions, progress_bar, require_finite, workers_option
-from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND
-from verigan.pipeline.problem import MAX_GRID
+from verigan.cli._options import (
+    load_network,
+    network_conventions,
+    progress_bar,
+    require_finite,
+    search_options,
+    workers_option,
+)
+from verigan.optimize.search import Search
+from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS
 
 BOUNDS_VERSION = 7
 
@@ -75,19 +81,19 @@ def _resume(out: Path, settings_hash: str, shape) -> dict | None:
 
 
 def _chunk_job(args):
-    network, lower, upper, engine = args
+    network, lower, upper, search, latent_bound = args
     from verigan.optimize import control_bounds
 
-    return control_bounds(network, lower, upper, chunk=len(lower), **engine)
+    return control_bounds(network, lower, upper, search, latent_bound=latent_bound, chunk=len(lower))
 
 
-def _on_ray(net, lo, hi, engine, chunk, address, progress) -> None:
+def _on_ray(net, lo, hi, search, latent_bound, chunk, address, progress) -> None:
     """`control_bounds` of consecutive chunks of ``chunk`` cells as Ray tasks: the chunks `control_bounds` takes
     in one process, each an independent search, so the results are identical."""
     from verigan._parallel import on_ray
 
     spans = [np.arange(a, min(a + chunk, len(lo))) for a in range(0, len(lo), chunk)]
-    jobs = [(net, lo[sp], hi[sp], engine) for sp in spans]
+    jobs = [(net, lo[sp], hi[sp], search, latent_bound) for sp in spans]
     for k, part in on_ray(_chunk_job, jobs, address):
         progress(spans[k], part)
 
@@ -95,18 +101,13 @@ def _on_ray(net, lo, hi, engine, chunk, address, progress) -> None:
 def _check_options(*, out: Path, **values) -> None:
     """One line per bad option, before any file is read: finite numbers and ranges that make sense; the
     folder of ``--out`` is created."""
-    finite = ("latent_bound", "p_range", "theta_range", "tol", "coeffs", "image_scale", "image_shift")
+    finite = ("latent_bound", "p_range", "theta_range", "coeffs", "image_scale", "image_shift")
     require_finite(**{name: values[name] for name in finite})
     rules = {
         "latent_bound": (lambda v: v > 0, "must be positive"),
         "grid": (lambda v: 1 <= min(v) and max(v) <= MAX_GRID, f"must be positive and at most {MAX_GRID} a side"),
         "p_range": (lambda v: v[0] < v[1], "must be increasing"),
         "theta_range": (lambda v: v[0] < v[1], "must be increasing"),
-        "tol": (lambda v: v > 0, "must be positive"),
-        "max_splits": (lambda v: v >= 0, "must be at least 0"),
-        "alpha_steps": (lambda v: v >= 0, "must be at least 0"),
-        "batch_size": (lambda v: v >= 2, "must be at least 2"),
-        "splits_per_round": (lambda v: v >= 1, "must be at least 1"),
     }
     for name, (ok, what) in rules.items():
         if not ok(values[name]):
@@ -132,7 +133,7 @@ def _show(value) -> str:
     "--coeffs",
     nargs=2,
     type=float,
-    default=(-0.74, -0.44),
+    default=PAPER_COEFFS,
     show_default=True,
     metavar="C1 C2",
     help="Control law φ = C1·out1 + C2·out2 for a two-output network (ignored for one output).",
@@ -150,30 +151,7 @@ def _show(value) -> str:
 @click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="P0 P1")
 @click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="T0 T1")
 @click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
-@click.option("--tol", type=float, default=1e-4, show_default=True, help="Absolute gap (degrees) to converge.")
-@click.option("--max-splits", type=int, default=1000, show_default=True, help="Bisections per bound.")
-@click.option(
-    "--branching",
-    type=click.Choice(BRANCHING),
-    default=BRANCHING[0],
-    show_default=True,
-    help="Input to bisect: most relaxation error and smear together, most relaxation error, largest smear, or widest.",
-)
-@click.option(
-    "--alpha-steps",
-    type=int,
-    default=ALPHA_STEPS,
-    show_default=True,
-    help="Optimisation steps on the backward pass's lower slopes per sub-box (α-CROWN; 0: CROWN).",
-)
-@click.option("--batch-size", type=int, default=128, show_default=True, help="Sub-boxes per bound call.")
-@click.option(
-    "--splits-per-round",
-    type=int,
-    default=SPLITS_PER_ROUND,
-    show_default=True,
-    help="Sub-boxes each bound's search bisects per round (1: best-first).",
-)
+@search_options(Search())
 @workers_option("Processes, each with one BLAS thread, working on chunks of --chunk cells.")
 @click.option(
     "--chunk",
@@ -205,12 +183,7 @@ def cli(
     p_range,
     theta_range,
     cells,
-    tol,
-    max_splits,
-    branching,
-    alpha_steps,
-    batch_size,
-    splits_per_round,
+    search,
     workers,
     chunk,
     ray_address,
@@ -229,9 +202,8 @@ def cli(
     from verigan.optimize import control_bounds
 
     _check_options(
-        latent_bound=latent_bound, p_range=p_range, theta_range=theta_range, tol=tol, max_splits=max_splits,
-        alpha_steps=alpha_steps, batch_size=batch_size, splits_per_round=splits_per_round, grid=grid,
-        coeffs=coeffs, image_scale=image_scale, image_shift=image_shift, out=out,
+        latent_bound=latent_bound, p_range=p_range, theta_range=theta_range, grid=grid, coeffs=coeffs,
+        image_scale=image_scale, image_shift=image_shift, out=out,
     )  # fmt: skip
     if ray_address is not None:
         from verigan._parallel import require_ray
@@ -276,11 +248,8 @@ def cli(
         "grid": [n_p, n_t],
         "p_range": list(p_range),
         "theta_range": list(theta_range),
-        "tol": tol,
-        "max_splits": max_splits,
-        "branching": branching,
-        "alpha_steps": alpha_steps,
-        "splits_per_round": splits_per_round,
+        **{k: v for k, v in search.key_fields().items() if k != "batch_size"},
+        "splits_per_round": search.splits_per_round,
         "bounds_version": BOUNDS_VERSION,
     }
     settings_hash = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
@@ -317,7 +286,7 @@ def cli(
     save()
     click.echo(
         f"verigan bounds: {len(todo)} cells to compute ({skipped} already in {out}), "
-        f"tol {tol:g}, max {max_splits} splits per bound",
+        f"tol {search.tol:g}, max {search.max_splits} splits per bound",
         err=True,
     )
     if len(todo):
@@ -342,20 +311,14 @@ def cli(
                     save()
                     last_save[0] = time.monotonic()
 
-            engine = dict(
-                latent_bound=latent_bound,
-                tol=tol,
-                max_splits=max_splits,
-                branching=branching,
-                alpha_steps=alpha_steps,
-                batch_size=batch_size,
-                splits_per_round=splits_per_round,
-            )
             try:
                 if ray_address is None:
-                    control_bounds(net, lo, hi, progress=progress, workers=workers, chunk=chunk, **engine)
+                    control_bounds(
+                        net, lo, hi, search, latent_bound=latent_bound, progress=progress, workers=workers,
+                        chunk=chunk,
+                    )  # fmt: skip
                 else:
-                    _on_ray(net, lo, hi, engine, chunk, ray_address, progress)
+                    _on_ray(net, lo, hi, search, latent_bound, chunk, ray_address, progress)
             finally:
                 save()  # an interrupted run keeps every cell finished so far
         elapsed = time.monotonic() - start

@@ -10,6 +10,7 @@ clamped overlaps); ``subcell`` and ``unrolled`` refine it with the network (`ver
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import sys
@@ -20,11 +21,18 @@ import click
 import numpy as np
 
 from verigan._errors import InputError, ProblemError
-from verigan.cli._options import load_network, network_conventions, require_finite, workers_option, write_npz
+from verigan.cli._options import (
+    load_network,
+    network_conventions,
+    require_finite,
+    search_options,
+    workers_option,
+    write_npz,
+)
+from verigan.optimize.search import Search
+from verigan.pipeline.problem import PAPER_COEFFS
 
-METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS (not imported: --help stays light)
-
-PAPER_COEFFS = (-0.74, -0.44)
+METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 
 
 @click.command()
@@ -101,20 +109,7 @@ PAPER_COEFFS = (-0.74, -0.44)
     show_default=True,
     help="With --network: latent box [-B, B]² (as `verigan bounds`).",
 )
-@click.option(
-    "--tol",
-    type=click.FloatRange(min=0.0),
-    default=1e-4,
-    show_default=True,
-    help="With --network: stop a bound's search at this gap (degrees).",
-)
-@click.option(
-    "--max-splits",
-    type=click.IntRange(min=0),
-    default=1000,
-    show_default=True,
-    help="With --network: branch-and-bound splits per bound.",
-)
+@search_options(Search())
 @click.option(
     "--refine-cells",
     "max_cells",
@@ -200,8 +195,7 @@ def cli(
     network_path,
     coeffs,
     latent_bound,
-    tol,
-    max_splits,
+    search,
     max_cells,
     method,
     steps_per_edge,
@@ -256,13 +250,13 @@ def cli(
         raise InputError("--refine needs --network (the full network whose control bounds are refined)")
     if np.isnan([*init_p, *init_theta]).any():
         raise InputError("--init-p and --init-theta must be numbers, not NaN")
-    require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound, tol=tol)
-    if (refine or network_path is not None) and not (latent_bound > 0 and tol > 0):
-        raise InputError(f"--network needs --latent-bound > 0 and --tol > 0, got {latent_bound} and {tol}")
+    require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound)
+    if (refine or network_path is not None) and not latent_bound > 0:
+        raise InputError(f"--network needs --latent-bound > 0, got {latent_bound}")
     bounds_fn = None
     if network_path is not None and (method != "paper" or bounds_path is None):
         bounds_fn = _stored_bounds(
-            network_path, nnet_normalization, input_scale, coeffs, latent_bound, tol, max_splits, workers,
+            network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,
             store_dir or out.with_name(f"{out.stem}_store"),
         )  # fmt: skip
     try:
@@ -362,8 +356,8 @@ def _reach(a: dict) -> None:
     if method != "paper":
         results.update(_multistep(a, table, init, results))
 
-    refine, coeffs, latent_bound, tol, max_splits, max_cells = (
-        a["refine"], a["coeffs"], a["latent_bound"], a["tol"], a["max_splits"], a["max_cells"]
+    refine, coeffs, latent_bound, search, max_cells = (
+        a["refine"], a["coeffs"], a["latent_bound"], a["search"], a["max_cells"]
     )  # fmt: skip
     nnet_normalization, input_scale = a["nnet_normalization"], a["input_scale"]
     if refine:
@@ -375,8 +369,7 @@ def _reach(a: dict) -> None:
                 network_path,
                 coeffs,
                 latent_bound,
-                tol,
-                max_splits,
+                search,
                 max_cells,
                 grid_exit,
                 margin,
@@ -391,8 +384,7 @@ def _reach(a: dict) -> None:
         _figures(out, results)
 
 
-def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent_bound, tol, max_splits, workers,
-                   store_dir):  # fmt: skip
+def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers, store_dir):
     """The network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
@@ -410,8 +402,7 @@ def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent
         "input_scale": list(input_scale) if input_scale else None,
         "coeffs": list(coeffs) if net.n_outputs == 1 else None,
     }
-    engine = {"latent_bound": latent_bound, "tol": tol, "max_splits": max_splits}
-    return StoredBounds(net, identity, engine, Store(store_dir), workers=workers)
+    return StoredBounds(net, identity, search, latent_bound, Store(store_dir), workers=workers)
 
 
 def _table_from_network(bounds_fn, grid_shape, p_range, theta_range):
@@ -454,11 +445,9 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
     on = ~paper["off_runway"].ravel()
     paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
     start = time.perf_counter()
-    bounds_fn.engine = dict(
-        bounds_fn.engine,
-        tol=a["tol"] if a["sub_tol"] is None else a["sub_tol"],
-        max_splits=a["max_splits"] if a["sub_max_splits"] is None else a["sub_max_splits"],
-    )
+    table_search = bounds_fn.search
+    sub = {"tol": a["sub_tol"], "max_splits": a["sub_max_splits"]}
+    bounds_fn.search = table_search.replace(**{k: v for k, v in sub.items() if v is not None})
 
     def progress(d):
         click.echo(
@@ -516,7 +505,12 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
         budget=np.float64(np.nan if a["budget"] is None else a["budget"]),
         max_level=np.int64(a["max_level"]),
         engine=np.str_(
-            json.dumps({"table": {"tol": a["tol"], "max_splits": a["max_splits"]}, "sub": bounds_fn.engine})
+            json.dumps(
+                {
+                    "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
+                    "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
+                }
+            )
         ),
     )
 
@@ -557,8 +551,7 @@ def _refine(
     network_path,
     coeffs,
     latent_bound,
-    tol,
-    max_splits,
+    search,
     max_cells,
     grid_exit,
     margin,
@@ -587,9 +580,8 @@ def _refine(
                 safe,
                 net,
                 which=which,
+                search=search,
                 latent_bound=latent_bound,
-                tol=tol,
-                max_splits=max_splits,
                 progress=lambda cells, _bounds: bar.update(len(cells)),
             )
         elapsed = time.perf_counter() - start
@@ -624,5 +616,5 @@ def _refine(
         refine_verified=np.array(verified, dtype=np.int64),
         refine_cells=np.array(cells, dtype=np.int64),
         refine_network=np.str_(str(network_path)),
-        refine_settings=np.array([latent_bound, tol, max_splits]),
+        refine_settings=np.array([latent_bound, search.tol, search.max_splits]),
     )

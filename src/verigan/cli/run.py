@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 
 from verigan._errors import InputError
-from verigan.cli._options import progress_bar, workers_option
+from verigan.cli._options import progress_bar, search_options, workers_option
 
 
 @click.command()
@@ -26,8 +26,7 @@ from verigan.cli._options import progress_bar, workers_option
     help="Output folder (report.html, summary.json, bounds.npz, store/).",
 )
 @click.option("--grid", nargs=2, type=int, default=None, metavar="N_P N_THETA", help="Cells per state axis.")
-@click.option("--tol", type=float, default=None, help="Gap (degrees) at which a bound's search stops.")
-@click.option("--max-splits", type=int, default=None, help="Branch-and-bound bisections per bound.")
+@search_options()
 @click.option("--latent-bound", type=float, default=None, help="Latent box [-B, B]².")
 @click.option("--chunk-size", type=int, default=None, help="Cells per stored, independent chunk.")
 @click.option("--recall-images", type=int, default=None, help="Held-out rendered images for recall (0: skip).")
@@ -55,8 +54,7 @@ def cli(
     config,
     out,
     grid,
-    tol,
-    max_splits,
+    search_changes,
     latent_bound,
     chunk_size,
     recall_images,
@@ -85,8 +83,7 @@ def cli(
     changes = {
         k: v
         for k, v in dict(
-            tol=tol,
-            max_splits=max_splits,
+            search_changes,
             chunk_size=chunk_size,
             recall_images=recall_images,
             recall_max_splits=recall_max_splits,
@@ -95,7 +92,7 @@ def cli(
         ).items()
         if v is not None
     }
-    settings = pb.check_settings(dataclasses.replace(problem.settings, **changes), source="command line")
+    settings = pb.replace_settings(problem.settings, changes, source="command line")
     fields = {"settings": settings}
     if grid is not None:
         if min(grid) < 1 or max(grid) > pb.MAX_GRID:
@@ -117,8 +114,8 @@ def cli(
     problem = dataclasses.replace(problem, **fields)
 
     click.echo(
-        f"verigan run: {problem.name}, grid {problem.grid[0]} x {problem.grid[1]}, tol {settings.tol:g}, "
-        f"max {settings.max_splits} splits, {settings.recall_images} recall images -> {out}",
+        f"verigan run: {problem.name}, grid {problem.grid[0]} x {problem.grid[1]}, tol {settings.search.tol:g}, "
+        f"max {settings.search.max_splits} splits, {settings.recall_images} recall images -> {out}",
         err=True,
     )
     with progress_bar() as bar:

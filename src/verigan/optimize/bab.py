@@ -23,18 +23,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from verigan._errors import InputError
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import Layers, check_boxes, widen
-from verigan.bounds.linear import ALPHA_STEPS, objective_upper
+from verigan.bounds.linear import objective_upper
 from verigan.networks.network import Network
-
-BRANCHING = ("mixed", "attribution", "sensitivity", "widest")
-"""Branching rules; the first is the default."""
+from verigan.optimize.search import BRANCHING as BRANCHING
+from verigan.optimize.search import SPLITS_PER_ROUND as SPLITS_PER_ROUND
+from verigan.optimize.search import Search, search_of
 
 
 def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array:
@@ -54,11 +54,6 @@ def branching_score(rule: str, attribution: Array, smear: Array | None) -> Array
         return share[0] + share[1]
     return attribution
 
-
-SPLITS_PER_ROUND = 4
-"""Sub-boxes each problem bisects per round by default (`maximize`): fewer rounds than pure best-first (1),
-and calls whose sub-boxes share more dead neurons, for a few more splits; measured the fastest of 1, 2, 4 and 8
-on the published network (bench/README.md)."""
 
 ASCENT_STEPS = 40
 """Steps of `maximize`'s projected gradient ascent for problems that stop short of tol."""
@@ -177,15 +172,10 @@ def maximize(
     lower,
     upper,
     c,
+    search: Search | None = None,
     *,
-    tol: float = 1e-4,
-    max_splits: int = 1000,
-    branching: str = BRANCHING[0],
-    alpha_steps: int = ALPHA_STEPS,
-    batch_size: int = 128,
-    max_active: int = 1024,
-    splits_per_round: int | None = SPLITS_PER_ROUND,
     on_finish: Callable[[OptimizeResult], None] | None = None,
+    **overrides: Any,
 ) -> OptimizeResult:
     """Certified maximum of ``c_i . f(x)`` over box ``i``, for every problem ``i`` at once.
 
@@ -193,6 +183,7 @@ def maximize(
         network: the network ``f`` (its domain clip is removed by intersecting the boxes with it).
         lower, upper: one box per problem, ``(P, n)``.
         c: objective coefficients, ``(P, m)`` or ``(m,)``; use ``-c`` to minimise.
+        search: the `Search` settings (default `Search()`); ``overrides`` change single fields of it:
         tol: absolute gap at which a problem is converged.
         max_splits: bisections per problem (the paper's budget: 1000).
         branching: ``"attribution"`` (the input owed the most relaxation error in the box's bound, see
@@ -214,16 +205,9 @@ def maximize(
     Returns:
         `OptimizeResult` for all problems, in order.
     """
-    if branching not in BRANCHING:
-        raise InputError(f"branching must be one of {', '.join(BRANCHING)}, not {branching!r}")
-    if not tol > 0:
-        raise InputError(f"tol must be positive, got {tol}")
-    if max_splits < 0:
-        raise InputError(f"max_splits must be >= 0, got {max_splits}")
-    if alpha_steps < 0:
-        raise InputError(f"alpha_steps must be >= 0, got {alpha_steps}")
-    if splits_per_round is not None and splits_per_round < 1:
-        raise InputError(f"splits_per_round must be >= 1, got {splits_per_round}")
+    search = search_of(search, overrides)
+    tol, max_splits, branching, alpha_steps = search.tol, search.max_splits, search.branching, search.alpha_steps
+    batch_size, max_active, splits_per_round = search.batch_size, search.max_active, search.splits_per_round
     lower, upper = check_boxes(network, lower, upper)
     layers = Layers.of(network)
     smear = branching in ("sensitivity", "mixed")

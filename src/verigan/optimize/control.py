@@ -11,9 +11,9 @@ import numpy as np
 from verigan._errors import InputError
 from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
-from verigan.bounds.linear import ALPHA_STEPS
 from verigan.networks.network import Network
-from verigan.optimize.bab import BRANCHING, SPLITS_PER_ROUND, OptimizeResult, maximize
+from verigan.optimize.bab import OptimizeResult, maximize
+from verigan.optimize.search import Search, search_of
 
 
 @dataclass(frozen=True)
@@ -51,18 +51,13 @@ def control_bounds(
     network: Network,
     state_lower,
     state_upper,
+    search: Search | None = None,
     *,
     latent_bound: float = 0.8,
-    tol: float = 1e-4,
-    max_splits: int = 1000,
-    branching: str = BRANCHING[0],
-    alpha_steps: int = ALPHA_STEPS,
-    batch_size: int = 128,
-    max_active: int = 1024,
-    splits_per_round: int | None = SPLITS_PER_ROUND,
     progress: Callable[[IntArray, ControlBounds], None] | None = None,
     workers: int = 1,
     chunk: int = 256,
+    **overrides: Any,
 ) -> ControlBounds:
     """Certified ``[min, max]`` of φ over each cell, by batched branch and bound.
 
@@ -70,8 +65,7 @@ def control_bounds(
         network: maps ``(z1, z2, p, θ)`` (physical units) to φ (degrees), one output.
         state_lower, state_upper: cells ``(C, 2)`` in ``(p m, θ deg)``.
         latent_bound: the latent box is ``[-latent_bound, latent_bound]^2`` (the paper: 0.8).
-        tol, max_splits, branching, alpha_steps, batch_size, max_active, splits_per_round: as in `maximize`,
-            per bound.
+        search: the `Search` of every bound (default `Search()`; ``overrides`` change single fields of it).
         progress: called with ``(cells, ControlBounds)`` for groups of cells whose both bounds finished.
         workers: processes (each with one BLAS thread: on a small machine a multi-threaded BLAS mostly waits).
         chunk: cells per search: the cells are taken in consecutive chunks of ``chunk``, one after the other
@@ -86,20 +80,11 @@ def control_bounds(
             f"the control network must map (z1, z2, p, θ) to φ: got {network.n_inputs} inputs and "
             f"{network.n_outputs} outputs (give the control-law coefficients to fold two outputs into φ)"
         )
-    search: dict[str, Any] = dict(
-        tol=tol,
-        max_splits=max_splits,
-        branching=branching,
-        alpha_steps=alpha_steps,
-        batch_size=batch_size,
-        max_active=max_active,
-        splits_per_round=splits_per_round,
-    )
+    search = search_of(search, overrides)
     if chunk < 1:
         raise InputError(f"chunk must be >= 1, got {chunk}")
     if workers > 1 or len(state_lower) > chunk:
-        engine = dict(search, latent_bound=latent_bound)
-        return _in_chunks(network, state_lower, state_upper, engine, workers, chunk, progress)
+        return _in_chunks(network, state_lower, state_upper, search, latent_bound, workers, chunk, progress)
     lo, hi = cell_boxes(state_lower, state_upper, latent_bound)
     n_cells = lo.shape[0]
     # problems 2i: minimise (maximise -φ), 2i + 1: maximise φ, so a cell's two bounds run side by side
@@ -119,16 +104,16 @@ def control_bounds(
                     ready.append(int(i) // 2)
             if ready:
                 cells = np.array(sorted(ready))
-                progress(cells, _assemble(cells, half, tol))
+                progress(cells, _assemble(cells, half, search.tol))
                 for cell in cells:
                     del half[2 * cell], half[2 * cell + 1]
 
-    result = maximize(network, lo2, hi2, c, on_finish=on_finish, **search)
+    result = maximize(network, lo2, hi2, c, search, on_finish=on_finish)
     everything = {
         int(i): (result.value[j], result.bound[j], result.point[j], result.n_splits[j])
         for j, i in enumerate(result.index)
     }
-    return _assemble(np.arange(n_cells), everything, tol)
+    return _assemble(np.arange(n_cells), everything, search.tol)
 
 
 def _assemble(cells: IntArray, halves: dict[int, tuple], tol: float) -> ControlBounds:
@@ -152,16 +137,16 @@ def _assemble(cells: IntArray, halves: dict[int, tuple], tol: float) -> ControlB
 
 
 def _chunk_job(args) -> ControlBounds:
-    network, lower, upper, engine = args
-    return control_bounds(network, lower, upper, **engine)
+    network, lower, upper, search, latent_bound = args
+    return control_bounds(network, lower, upper, search, latent_bound=latent_bound, chunk=max(1, len(lower)))
 
 
-def _in_chunks(network, state_lower, state_upper, engine, workers, chunk, progress) -> ControlBounds:
+def _in_chunks(network, state_lower, state_upper, search, latent_bound, workers, chunk, progress) -> ControlBounds:
     """`control_bounds` on consecutive chunks of ``chunk`` cells, one independent call each (in ``workers``
     spawned processes, or here one after the other with progress cell by cell), assembled in order. The
     chunks do not depend on ``workers``, so neither do the results."""
     state_lower, state_upper = np.asarray(state_lower, dtype=np.float64), np.asarray(state_upper, dtype=np.float64)
-    cell_boxes(state_lower, state_upper, engine["latent_bound"])  # validate here, not in a worker
+    cell_boxes(state_lower, state_upper, latent_bound)  # validate here, not in a worker
     n = state_lower.shape[0]
     spans = [np.arange(a, min(a + chunk, n)) for a in range(0, n, chunk)]
     parts: dict[int, ControlBounds] = {}
@@ -169,10 +154,11 @@ def _in_chunks(network, state_lower, state_upper, engine, workers, chunk, progre
         for k, sp in enumerate(spans):
             report = None if progress is None else (lambda cells, part, sp=sp: progress(sp[cells], part))
             parts[k] = control_bounds(
-                network, state_lower[sp], state_upper[sp], chunk=sp.size, progress=report, **engine
-            )
+                network, state_lower[sp], state_upper[sp], search, latent_bound=latent_bound, chunk=sp.size,
+                progress=report,
+            )  # fmt: skip
     else:
-        jobs = [(network, state_lower[sp], state_upper[sp], dict(engine, chunk=sp.size)) for sp in spans]
+        jobs = [(network, state_lower[sp], state_upper[sp], search, latent_bound) for sp in spans]
         for k, part in in_processes(_chunk_job, jobs, workers):
             parts[k] = part
             if progress is not None:

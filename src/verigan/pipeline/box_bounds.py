@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from verigan.optimize.search import Search
 from verigan.pipeline.store import Store, key_of
 
 CHUNK = 32
@@ -24,10 +25,10 @@ CHUNK = 32
 
 
 def _job(args):
-    network, lower, upper, engine = args
+    network, lower, upper, search, latent_bound = args
     from verigan.optimize import control_bounds
 
-    r = control_bounds(network, lower, upper, workers=1, chunk=max(1, lower.shape[0]), **engine)
+    r = control_bounds(network, lower, upper, search, latent_bound=latent_bound, chunk=max(1, lower.shape[0]))
     return r.phi_min, r.phi_max
 
 
@@ -37,14 +38,18 @@ class StoredBounds:
     Arguments:
         network: (z1, z2, p, θ) -> φ (degrees), one output.
         identity: JSON-able description of the network (its sha256 and conventions), part of every key.
-        engine: keyword arguments of `verigan.optimize.control_bounds` (latent_bound, tol, max_splits, ...);
-            the attribute may be changed between calls (it is part of every key).
+        search: the `verigan.optimize.Search` of every bound; the attribute may be changed between calls (it
+            is part of every key). latent_bound: the latent box [-b, b]².
         store: where chunks go; workers: processes (1: in this process).
         progress: called with the number of boxes finished (computed or found) after each chunk.
     """
 
-    def __init__(self, network, identity: dict, engine: dict, store: Store, *, workers: int = 1, progress=None):
-        self.network, self.engine, self.store, self.workers = network, dict(engine), store, workers
+    def __init__(
+        self, network, identity: dict, search: Search, latent_bound: float, store: Store, *, workers: int = 1,
+        progress=None,
+    ):  # fmt: skip
+        self.network, self.search, self.latent_bound = network, search, latent_bound
+        self.store, self.workers = store, workers
         self.identity = {"what": "control bounds over state boxes", **identity}
         self.progress: Callable[[int], None] | None = progress
         self.computed = 0
@@ -58,7 +63,7 @@ class StoredBounds:
         spans = [slice(a, min(a + CHUNK, n)) for a in range(0, n, CHUNK)]
         todo = []
         for sl in spans:
-            key = key_of({**self.identity, **self.engine}, lower[sl], upper[sl])
+            key = key_of(self._settings(), lower[sl], upper[sl])
             chunk = self.store.chunks(key).get(0)
             if chunk is not None and chunk["phi_min"].shape == (sl.stop - sl.start,):
                 phi_min[sl], phi_max[sl] = chunk["phi_min"], chunk["phi_max"]
@@ -66,15 +71,18 @@ class StoredBounds:
                 self._tick(sl.stop - sl.start)
             else:
                 todo.append((sl, key))
-        jobs = [(self.network, lower[sl], upper[sl], self.engine) for sl, _ in todo]
+        jobs = [(self.network, lower[sl], upper[sl], self.search, self.latent_bound) for sl, _ in todo]
         for k, (lo, hi) in self._run(jobs):
             sl, key = todo[k]
             phi_min[sl], phi_max[sl] = lo, hi
-            self.store.open(key, {**self.identity, **self.engine, "boxes": sl.stop - sl.start})
+            self.store.open(key, {**self._settings(), "boxes": sl.stop - sl.start})
             self.store.put(key, 0, {"phi_min": lo, "phi_max": hi, "lower": lower[sl], "upper": upper[sl]})
             self.computed += sl.stop - sl.start
             self._tick(sl.stop - sl.start)
         return phi_min, phi_max
+
+    def _settings(self) -> dict:
+        return {**self.identity, "latent_bound": self.latent_bound, **self.search.key_fields()}
 
     def _tick(self, n: int) -> None:
         if self.progress is not None:

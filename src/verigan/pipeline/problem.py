@@ -62,12 +62,11 @@ from typing import TypeVar
 import numpy as np
 
 from verigan._errors import ProblemError
-from verigan.bounds.linear import ALPHA_STEPS
-from verigan.optimize.bab import BRANCHING
+from verigan.optimize.search import Search, SearchError
+from verigan.reach.dynamics import PAPER_COEFFS as PAPER_COEFFS
 
 EMBEDDED = "embedded:"
 TAXI = "taxi"
-PAPER_COEFFS = (-0.74, -0.44)
 MAX_GRID = 4096
 """Most cells per side of a state grid (4096² cells already take days to bound)."""
 
@@ -89,15 +88,13 @@ class NetworkSource:
 class Settings:
     """How hard the run tries (not what it verifies): B&B budget per bound, chunking, recall, simulation.
 
+    ``search`` is the branch and bound of every control bound (the TOML file and the command line give its
+    fields at the top level of ``[settings]``: ``tol``, ``max_splits``, ...; ``settings.tol`` reads them).
     ``chunk_size`` cells form one independent `control_bounds` call, stored as one unit: results never depend
     on what else ran, so resumed, parallel and serial runs agree exactly.
     """
 
-    tol: float = 0.01
-    max_splits: int = 250
-    branching: str = BRANCHING[0]
-    alpha_steps: int = ALPHA_STEPS
-    batch_size: int = 128
+    search: Search = Search(tol=0.01, max_splits=250)
     chunk_size: int = 64
     grid_exit: str = "clamp"
     recall_images: int = 500
@@ -107,6 +104,21 @@ class Settings:
     r_max: float = 1.0
     simulate: bool = True
     seed: int = 8
+
+    def __getattr__(self, name: str):
+        """The fields of `search` read as settings (``settings.tol``), as the TOML file writes them."""
+        if name in SEARCH_FIELDS:
+            return getattr(self.search, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def flat(self) -> dict:
+        """The settings as the TOML ``[settings]`` table writes them: the search fields, then the others."""
+        rest = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "search"}
+        return {**dataclasses.asdict(self.search), **rest}
+
+
+SEARCH_FIELDS = tuple(f.name for f in dataclasses.fields(Search))
+"""The `Search` fields, given at the top level of ``[settings]``."""
 
 
 REACH_METHODS = ("paper", "subcell", "unrolled")
@@ -178,8 +190,8 @@ class Problem:
         )
 
     def to_dict(self) -> dict:
-        """Plain JSON-able values (for summary.json and the report)."""
-        return _plain(dataclasses.asdict(self))
+        """Plain JSON-able values (for summary.json and the report); the settings as the TOML file has them."""
+        return _plain({**dataclasses.asdict(self), "settings": self.settings.flat()})
 
 
 def embedded_problem(settings: Settings | None = None) -> Problem:
@@ -357,11 +369,11 @@ def _reach_settings(c: _Checker, table: dict, dynamics: str) -> ReachSettings:
 def settings_from(path, table: dict, base: Settings | None = None) -> Settings:
     """`Settings` from a ``[settings]`` table (types checked against the defaults), over ``base``."""
     base = base or Settings()
-    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Settings)}
+    fields = base.flat()
     unknown = sorted(set(table) - set(fields))
     if unknown:
         raise ProblemError(f"{path}: unknown key settings.{unknown[0]} (known: {', '.join(sorted(fields))})")
-    values = dict(fields)
+    values = {}
     for key, value in table.items():
         want = type(fields[key])
         ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
@@ -370,20 +382,28 @@ def settings_from(path, table: dict, base: Settings | None = None) -> Settings:
         if not ok:
             raise ProblemError(f"{path}: settings.{key} must be {want.__name__}, got {value!r}")
         values[key] = value
-    return check_settings(Settings(**values), source=str(path))
+    return replace_settings(base, values, source=str(path))
+
+
+def replace_settings(settings: Settings, changes: dict, *, source: str = "settings") -> Settings:
+    """``settings`` with ``changes`` by their ``[settings]`` names (a `Search` field goes to ``search``),
+    checked (`check_settings`)."""
+    search = {k: v for k, v in changes.items() if k in SEARCH_FIELDS}
+    rest = {k: v for k, v in changes.items() if k not in SEARCH_FIELDS}
+    try:
+        new = dataclasses.replace(settings, search=settings.search.replace(**search), **rest)
+    except SearchError as e:
+        raise ProblemError(f"{source}: settings.{e.field} = {e.value!r} is out of range") from None
+    return check_settings(new, source=source)
 
 
 def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
-    """Refuse settings no run can use (non-positive or infinite tolerances, sizes); returns them unchanged."""
+    """Refuse settings no run can use (non-positive or infinite tolerances, sizes); returns them unchanged.
+    (The search fields are checked by `Search` itself.)"""
     s = settings
     problems = [
-        ("tol", 0 < s.tol < math.inf),
-        ("max_splits", s.max_splits >= 0),
-        ("batch_size", s.batch_size >= 2),
         ("chunk_size", s.chunk_size >= 1),
         ("grid_exit", s.grid_exit in ("clamp", "fail")),
-        ("branching", s.branching in BRANCHING),
-        ("alpha_steps", s.alpha_steps >= 0),
         ("recall_images", s.recall_images >= 0),
         ("recall_tol", 0 < s.recall_tol < math.inf),
         ("recall_max_splits", s.recall_max_splits >= 0),

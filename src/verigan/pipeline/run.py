@@ -173,11 +173,7 @@ def bounds_key(problem: Problem, control: Network) -> str:
         "version": STORE_VERSION,
         "edges": [e.tolist() for e in problem.edges()],
         "latent_bound": problem.latent_bound,
-        "tol": s.tol,
-        "max_splits": s.max_splits,
-        "branching": s.branching,
-        "alpha_steps": s.alpha_steps,
-        "batch_size": s.batch_size,
+        **s.search.key_fields(),
         "chunk_size": s.chunk_size,
     }
     return key_of(settings, *weights, *transforms, *domain)
@@ -191,12 +187,8 @@ def chunk_bounds(control: Network, lower, upper, settings: Settings, latent_boun
         control,
         lower,
         upper,
+        settings.search,
         latent_bound=latent_bound,
-        tol=settings.tol,
-        max_splits=settings.max_splits,
-        branching=settings.branching,
-        alpha_steps=settings.alpha_steps,
-        batch_size=settings.batch_size,
         progress=progress,
         chunk=max(1, len(lower)),  # the stored chunk is one search, whatever its size
     )
@@ -330,12 +322,9 @@ def refined_reachability(problem: Problem, table, paper: dict, control, store, b
     rs, s = problem.reach, problem.settings
     steps = rs.steps_per_edge if rs.method == "unrolled" else 1
     usable, _ = usable_table(table)
-    engine = {
-        "latent_bound": problem.latent_bound, "tol": s.tol, "max_splits": s.max_splits, "branching": s.branching,
-        "alpha_steps": s.alpha_steps, "batch_size": s.batch_size,
-    }  # fmt: skip
     init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
-    with StoredBounds(control, {"bounds_key": bounds_key}, engine, store, workers=workers) as bounds_fn:
+    bounds = StoredBounds(control, {"bounds_key": bounds_key}, s.search, problem.latent_bound, store, workers=workers)
+    with bounds as bounds_fn:
         out = multistep.refine_edges(
             usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
             grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget,

@@ -33,6 +33,9 @@ import numpy as np
 from verigan._errors import ProblemError
 from verigan._typing import Array
 
+PAPER_COEFFS = (-0.74, -0.44)
+"""The paper's steering law φ = −0.74 p̂ − 0.44 θ̂ (degrees) from the controller's outputs (p̂, θ̂): the default
+of every command and problem that takes one."""
 SPEED = 5.0
 """v, m/s."""
 WHEELBASE = 5.0

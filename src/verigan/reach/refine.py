@@ -10,9 +10,10 @@ does not apply, is left unknown). The refined partition keeps every other cell; 
 sizes) can only certify more: each sub-cell's successor box lies inside its parent's, so a region safe before
 stays safe.
 
-Only this module talks to the verifier: ``control_bounds_fn(network, state_lower, state_upper, *,
-latent_bound, tol, max_splits, progress)`` with the signature of `verigan.optimize.control_bounds` (the
-default), returning fields ``phi_min``, ``phi_max``, ``gap_min``, ``gap_max``, ``converged`` of shape (K,).
+Only this module talks to the verifier: ``control_bounds_fn(network, state_lower, state_upper, *, search,
+latent_bound, progress)`` with the signature of `verigan.optimize.control_bounds` (the default; ``search``, a
+`verigan.optimize.Search`, is passed whole), returning fields ``phi_min``, ``phi_max``, ``gap_min``,
+``gap_max``, ``converged`` of shape (K,).
 """
 
 from __future__ import annotations
@@ -102,20 +103,21 @@ def refine_round(
     network,
     *,
     control_bounds_fn=None,
+    search=None,
     latent_bound: float = 0.8,
-    tol: float = 1e-4,
-    max_splits: int = 1000,
     max_cells: int | None = None,
     which: IntArray | None = None,
     progress=None,
+    **overrides,
 ) -> RoundResult:
     """One round: select inconclusive cells, split them, bound the sub-cells, return the refined table.
 
     Arguments:
         table: the current cells and bounds; safe: (C,) their P1 verdict.
         network: the one-output network (z1, z2, p, θ) -> φ (degrees) given to the verifier.
-        control_bounds_fn: the verifier (default `verigan.optimize.control_bounds`); latent_bound, tol,
-            max_splits and progress are passed on to it.
+        control_bounds_fn: the verifier (default `verigan.optimize.control_bounds`); ``search`` (a
+            `verigan.optimize.Search`, default ``Search()``, with ``overrides`` of single fields), latent_bound
+            and progress are passed on to it.
         max_cells: split at most this many cells (largest successor boxes first).
         which: the cells to split, if already chosen (`select_cells`; ``safe`` and ``max_cells`` then unused).
     """
@@ -124,22 +126,19 @@ def refine_round(
     which = np.asarray(which, dtype=np.int64)
     if which.size == 0:
         return RoundResult(table, which, 0)
+    from verigan.optimize.search import search_of
+
+    search = search_of(search, overrides)
     if control_bounds_fn is None:
-        try:
-            from verigan.optimize import control_bounds as control_bounds_fn
-        except ImportError as e:
-            raise ProblemError(
-                f"refinement needs the verifier verigan.optimize, which is not available ({e})"
-            ) from None
+        from verigan.optimize import control_bounds as control_bounds_fn
     part, parent, new = split_cells(table.partition, which)
     idx = np.flatnonzero(new)
     res = control_bounds_fn(
         network,
         part.lower[idx],
         part.upper[idx],
+        search=search,
         latent_bound=latent_bound,
-        tol=tol,
-        max_splits=max_splits,
         progress=progress,
     )
     phi_min, phi_max = table.phi_min[parent].copy(), table.phi_max[parent].copy()

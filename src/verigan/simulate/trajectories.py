@@ -24,8 +24,7 @@ from verigan._typing import Array
 from verigan.networks.network import Network
 from verigan.reach import dynamics
 
-PAPER_COEFFS = (-0.74, -0.44)
-"""Steering law φ = −0.74 p̂ − 0.44 θ̂ (degrees)."""
+PAPER_COEFFS = dynamics.PAPER_COEFFS
 
 Observe = Callable[[Array, int], np.ndarray]
 
