@@ -149,12 +149,21 @@ def test_reach_refusals(tmp_path, bounds, capsys):
         assert message in capsys.readouterr().err, args
 
 
-def test_reach_refuses_headings_past_ninety_degrees(tmp_path, capsys):
+def test_reach_makes_cells_turning_past_ninety_degrees_unknown(tmp_path, capsys):
+    """As `verigan run` does (`verigan.reach.analysis.usable`): a cell whose corner headings turn past |θ| = 90°
+    within a step has no sound successor box, so it is unknown (failing), not a reason to stop."""
+    from verigan.reach.analysis import usable
+    from verigan.reach.cells import load_bounds
+
     g = grid(p=(-11, 11, 4), theta=(-80, 80, 4))
     path = write_bounds(tmp_path / "b.npz", g, -1.0, 30.0)
-    assert main(["reach", "--bounds", str(path), "--out", str(tmp_path / "r.npz")]) == 2
-    err = capsys.readouterr().err
-    assert "reach headings |θ| ≥ 90°" in err and "hint:" in err
+    out = tmp_path / "r.npz"
+    assert main(["reach", "--bounds", str(path), "--out", str(out), "--no-figures"]) == 0
+    assert "4 cells have bounds the corner rule cannot use" in capsys.readouterr().out
+    unusable = usable(load_bounds(path).table)[1].reshape(g.shape)
+    assert unusable[:, 3].all() and not unusable[:, :3].any()  # θ up to 80° + 33° of turn: past 90°
+    with np.load(out) as d:
+        assert not d["safe"][unusable].any()
 
 
 def test_reach_refine_with_a_stand_in_verifier(tmp_path, monkeypatch, capsys):
@@ -225,12 +234,16 @@ def test_reach_refuses_non_finite_options_and_a_region_off_the_grid(tmp_path, bo
     assert not (tmp_path / "r.npz").exists()
 
 
-def test_reach_names_the_bounds_file_when_its_bounds_cannot_drive_the_dynamics(tmp_path, capsys):
+def test_reach_makes_cells_whose_bounds_cannot_drive_the_dynamics_unknown(tmp_path, capsys):
+    """Bounds beyond |φ| = 90° say nothing the corner rule can use: every such cell is unknown (failing in P1),
+    as in `verigan run`."""
     g = grid(p=(-11, 11, 4), theta=(-30, 30, 4))
     path = write_bounds(tmp_path / "huge.npz", g, -1e308, 1e308)
-    _one_line_error(
-        capsys, ["--bounds", str(path), "--out", str(tmp_path / "r.npz")], f"{path}: ", "outside (-90°, 90°)"
-    )
+    out = tmp_path / "r.npz"
+    assert main(["reach", "--bounds", str(path), "--out", str(out), "--no-figures"]) == 0
+    assert "16 cells have bounds the corner rule cannot use" in capsys.readouterr().out
+    with np.load(out) as d:
+        assert not d["safe"].any() and d["failing"].all()
 
 
 def test_reach_unwritable_out_is_one_line(tmp_path, bounds, capsys):

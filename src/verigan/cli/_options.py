@@ -123,9 +123,12 @@ def _parse_numbers(ctx, param, value):
 
 
 def load_network(path, nnet_normalization="apply", input_scale=None):
-    """Load a network by extension (.nnet, .onnx, .pt) with the CLI's conventions; warn on the Flux trap."""
-    from verigan.networks import nnet
+    """Load a network by extension (.nnet, .onnx, .pt) with the CLI's conventions, or the shipped one for
+    ``embedded:NAME`` (read with its own conventions); warn on the Flux trap."""
+    from verigan.networks import embedded, nnet
 
+    if embedded.is_embedded(path):
+        return embedded.load_embedded(path)
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".nnet":
@@ -149,6 +152,31 @@ def load_network(path, nnet_normalization="apply", input_scale=None):
     if input_scale is not None:
         net = nnet.scale_inputs(net, input_scale, source=path)
     return net
+
+
+def control_network(net, coeffs, source):
+    """The network (z1, z2, p, θ) -> φ that the control bounds bound: a one-output network as it is, a
+    two-output one (p̂, θ̂) with the steering law ``coeffs`` folded in; one error line otherwise."""
+    import numpy as np
+
+    if net.n_inputs != 4:
+        raise InputError(f"{source}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
+    if net.n_outputs == 2:
+        return net.then_affine(np.array([list(coeffs)], dtype=np.float64))
+    if net.n_outputs != 1:
+        raise InputError(f"{source}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    return net
+
+
+def network_sha256(path) -> str:
+    """The sha256 of a network file, or of the shipped file behind ``embedded:NAME``."""
+    import hashlib
+
+    from verigan.networks import embedded
+
+    if embedded.is_embedded(path):
+        return embedded.embedded_sha256(path)
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def progress_bar():

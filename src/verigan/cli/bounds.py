@@ -12,8 +12,10 @@ import numpy as np
 
 from verigan._errors import InputError, StoreError
 from verigan.cli._options import (
+    control_network,
     load_network,
     network_conventions,
+    network_sha256,
     progress_bar,
     require_finite,
     search_options,
@@ -44,10 +46,6 @@ def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]
     except ValueError:
         raise InputError(f"--cells {spec!r}: expected P0:P1,T0:T1 (cell index ranges)") from None
     return out[0], out[1]
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _write_atomic(path: Path, arrays: dict) -> None:
@@ -200,6 +198,7 @@ def cli(
         --latent-bound 0.8 --grid 128 128 --out bounds.npz
     """
     from verigan.optimize import control_bounds
+    from verigan.reach.cells import Grid, bounds_arrays
 
     _check_options(
         latent_bound=latent_bound, p_range=p_range, theta_range=theta_range, grid=grid, coeffs=coeffs,
@@ -221,19 +220,14 @@ def cli(
         net = compose(g, c, image_scale=image_scale, image_shift=image_shift)
         sources = {
             "generator": str(generator),
-            "generator_sha256": _sha256(generator),
+            "generator_sha256": network_sha256(generator),
             "controller": str(controller),
-            "controller_sha256": _sha256(controller),
+            "controller_sha256": network_sha256(controller),
         }
     else:
         net = load_network(network, nnet_normalization, input_scale)
-        sources = {"network": str(network), "network_sha256": _sha256(network)}
-    if net.n_inputs != 4:
-        raise InputError(f"{network or generator}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        net = net.then_affine([list(coeffs)])
-    elif net.n_outputs != 1:
-        raise InputError(f"{network or controller}: {net.n_outputs} outputs; expected φ (1) or (p̂, θ̂) (2)")
+        sources = {"network": str(network), "network_sha256": network_sha256(network)}
+    net = control_network(net, coeffs, network or f"{generator} ∘ {controller}")
     n_p, n_t = grid
     p_edges = np.linspace(p_range[0], p_range[1], n_p + 1)
     t_edges = np.linspace(theta_range[0], theta_range[1], n_t + 1)
@@ -271,17 +265,11 @@ def cli(
         chunk = max(1, min(256, -(-int(wanted.sum()) // 8)))
     skipped = int(wanted.sum()) - len(todo)
 
+    grid_ = Grid(p_edges, t_edges)
+
     def save():
-        _write_atomic(
-            out,
-            {
-                "p_edges": p_edges,
-                "theta_edges": t_edges,
-                **state,
-                "settings": np.array(json.dumps(settings, sort_keys=True)),
-                "settings_hash": np.array(settings_hash),
-            },
-        )
+        settings_json = json.dumps(settings, sort_keys=True)
+        _write_atomic(out, bounds_arrays(grid_, state, settings=settings_json, settings_hash=settings_hash))
 
     save()
     click.echo(

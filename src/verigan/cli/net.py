@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import _parse_numbers, load_network, network_conventions, write_npy
+from verigan.cli._options import _parse_numbers, load_network, network_conventions, network_sha256, write_npy
 
 
 @click.group()
@@ -23,7 +22,7 @@ def cli():
 def info(file, nnet_normalization, input_scale):
     """Print a network's layer sizes, transforms, domain and sha256."""
     net = load_network(file, nnet_normalization, input_scale)
-    digest = hashlib.sha256(file.read_bytes()).hexdigest()
+    digest = network_sha256(file)
     click.echo(f"file        {file}")
     click.echo(f"sha256      {digest}")
     sizes = " -> ".join(str(s) for s in net.layer_sizes)

@@ -20,10 +20,12 @@ from pathlib import Path
 import click
 import numpy as np
 
-from verigan._errors import InputError, ProblemError
+from verigan._errors import InputError
 from verigan.cli._options import (
+    control_network,
     load_network,
     network_conventions,
+    network_sha256,
     require_finite,
     search_options,
     workers_option,
@@ -268,7 +270,7 @@ def cli(
 
 def _reach(a: dict) -> None:
     """The body of `cli` (its arguments by name), so that the worker pool is always closed."""
-    from verigan.reach import p1, p2, successors
+    from verigan.reach import analysis, p2
     from verigan.reach.cells import load_bounds
 
     bounds_path, network_path, bounds_fn, method, out = (
@@ -291,36 +293,15 @@ def _reach(a: dict) -> None:
             f"(p ∈ [{p_lo:g}, {p_hi:g}] m, θ ∈ [{t_lo:g}, {t_hi:g}]°)"
         )
     start = time.perf_counter()
-    try:
-        graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
-    except ProblemError as e:
-        raise ProblemError(f"{bounds_path or network_path}: {e}", hint=e.hint) from None
-    r1 = p1.solve(graph, part.off_runway())
-    t_p1 = time.perf_counter() - start
-    start = time.perf_counter()
-    init = p2.initial_set(part, [init_p[0], init_theta[0]], [init_p[1], init_theta[1]], grid_exit=grid_exit)
-    r2 = p2.solve(graph, init, max_steps=max_steps)
-    t_p2 = time.perf_counter() - start
-
-    results = dict(
-        safe=r1.safe.reshape(grid.shape),
-        failing=r1.failing.reshape(grid.shape),
-        off_runway=r1.off_runway.reshape(grid.shape),
-        reach=r2.reach.reshape((-1,) + grid.shape),
-        converged_step=np.int64(r2.converged_step),
-        left_grid=r2.left_grid,
-        reached_unknown=r2.reached_unknown,
-        p_edges=grid.p_edges,
-        theta_edges=grid.theta_edges,
-        init_p=np.array(init_p),
-        init_theta=np.array(init_theta),
-        max_steps=np.int64(max_steps),
-        grid_exit=np.str_(grid_exit),
-        margin=np.float64(margin),
-        method=np.str_("paper"),
-        steps_per_edge=np.int64(1),
-        times=np.arange(r2.reach.shape[0], dtype=np.int64),
+    graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
+    initial_lower, initial_upper = (init_p[0], init_theta[0]), (init_p[1], init_theta[1])
+    reached = analysis.solve(
+        graph, part, part.off_runway(), initial_lower, initial_upper, max_steps=max_steps, unusable=unusable
     )
+    r1, r2 = reached.p1, reached.p2
+    init = p2.initial_set(part, initial_lower, initial_upper, grid_exit=grid_exit)
+    seconds = time.perf_counter() - start
+    results = analysis.reach_arrays(reached, grid, initial_lower, initial_upper, max_steps=max_steps, margin=margin)
     if bounds_path is not None:
         results["bounds_file"] = np.str_(str(bounds_path))
         results["bounds_sha256"] = np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest())
@@ -328,22 +309,27 @@ def _reach(a: dict) -> None:
         results.update(phi_min=table.phi_min.reshape(grid.shape), phi_max=table.phi_max.reshape(grid.shape))
     if network_path is not None:
         results["network_file"] = np.str_(str(network_path))
-        results["network_sha256"] = np.str_(hashlib.sha256(network_path.read_bytes()).hexdigest())
+        results["network_sha256"] = np.str_(network_sha256(network_path))
     on = ~r1.off_runway
     source = bounds_path if bounds_path is not None else f"{network_path} (computed)"
     click.echo(f"bounds      {source}  grid {grid.shape[0]} x {grid.shape[1]}  ({graph.n_edges} edges)")
     click.echo(
         f"P1          {int(r1.safe.sum())} of {int(on.sum())} on-runway cells certified safe "
-        f"({100 * r1.safe[on].mean():.1f}%)  [{t_p1:.2f} s]"
+        f"({100 * r1.safe[on].mean():.1f}%)  [P1 and P2: {seconds:.2f} s]"
     )
     if r2.converged_step >= 0:
         t = r2.converged_step
-        click.echo(f"P2          converged at step {t} ({int(r2.reach[t].sum())} cells)  [{t_p2:.2f} s]")
+        click.echo(f"P2          converged at step {t} ({int(r2.reach[t].sum())} cells)")
     else:
-        click.echo(f"P2          not converged within {max_steps} steps  [{t_p2:.2f} s]")
-    n_unknown = int(graph.unknown.sum())
-    if n_unknown:
-        click.echo(f"note: {n_unknown} cells have no control bounds (NaN): P1 counts them as failing")
+        click.echo(f"P2          not converged within {max_steps} steps")
+    n_missing = int((graph.unknown & ~unusable).sum())
+    if n_missing:
+        click.echo(f"note: {n_missing} cells have no control bounds (NaN): P1 counts them as failing")
+    if unusable.any():
+        click.echo(
+            f"note: {int(unusable.sum())} cells have bounds the corner rule cannot use (|φ| ≥ 90°, or headings "
+            "turning past |θ| = 90° within a step): unknown, so P1 counts them as failing"
+        )
     if r2.left_grid.any():
         click.echo(
             f"note: from step {int(np.argmax(r2.left_grid))} successor boxes reach past the grid "
@@ -389,15 +375,9 @@ def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
 
-    net = load_network(network_path, nnet_normalization, input_scale)
-    if net.n_inputs != 4:
-        raise InputError(f"{network_path}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        net = net.then_affine(np.array([coeffs]))
-    elif net.n_outputs != 1:
-        raise InputError(f"{network_path}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
     identity = {
-        "network_sha256": hashlib.sha256(network_path.read_bytes()).hexdigest(),
+        "network_sha256": network_sha256(network_path),
         "nnet_normalization": nnet_normalization,
         "input_scale": list(input_scale) if input_scale else None,
         "coeffs": list(coeffs) if net.n_outputs == 1 else None,
@@ -456,8 +436,10 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
             err=True,
         )
 
+    from verigan.reach.analysis import usable
+
     out = multistep.refine_edges(
-        table, bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
+        usable(table)[0], bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
         grid_exit=a["grid_exit"], margin=a["margin"], batch=a["batch"], budget=a["budget"], progress=progress,
     )  # fmt: skip
     seconds = time.perf_counter() - start
@@ -559,15 +541,9 @@ def _refine(
     input_scale,
 ) -> dict:
     """``--refine N``: N rounds of `verigan.reach.refine.refine_round`, P1 after each; timings and shares."""
-    from verigan.reach import p1, refine, successors
+    from verigan.reach import analysis, p1, refine
 
-    net = load_network(network_path, nnet_normalization, input_scale)
-    if net.n_inputs != 4:
-        raise InputError(f"{network_path}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        net = net.then_affine(np.array([coeffs]))
-    elif net.n_outputs != 1:
-        raise InputError(f"{network_path}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
     safe = r1.safe
     shares = [refine.safe_area_share(table.partition, safe)]
     seconds, verified, cells = [], [], [table.partition.n_cells]
@@ -589,7 +565,7 @@ def _refine(
             click.echo(f"refine {k}    nothing left to refine")
             break
         table = step.table
-        graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
+        graph, _ = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
         safe = p1.solve(graph, table.partition.off_runway()).safe
         shares.append(refine.safe_area_share(table.partition, safe))
         seconds.append(elapsed)

@@ -23,6 +23,38 @@ from verigan.networks.nnet import load_nnet
 
 GENERATOR_KINDS = ("supervised", "adversarial")
 NAMES = ("controller", "generator_supervised", "generator_adversarial")
+PREFIX = "embedded:"
+"""``embedded:NAME`` names a shipped network wherever a network file goes: ``embedded:controller``,
+``embedded:supervised`` or ``embedded:adversarial`` (the generators)."""
+
+
+def is_embedded(spec) -> bool:
+    """Whether ``spec`` (a path or string) is ``embedded:NAME``."""
+    return str(spec).startswith(PREFIX)
+
+
+def _filename(spec) -> str:
+    name = str(spec)[len(PREFIX) :]
+    if name == "controller":
+        return "controller.nnet"
+    if name in GENERATOR_KINDS:
+        return f"generator_{name}.nnet"
+    shipped = ", ".join(PREFIX + n for n in ("controller", *GENERATOR_KINDS))
+    raise InputError(f"{spec}: no such embedded network (shipped: {shipped})")
+
+
+def load_embedded(spec) -> Network:
+    """The shipped network ``embedded:NAME`` (`PREFIX`)."""
+    name = str(spec)[len(PREFIX) :]
+    _filename(spec)
+    return embedded_controller() if name == "controller" else embedded_generator(name)
+
+
+def embedded_sha256(spec) -> str:
+    """The sha256 of the shipped file behind ``embedded:NAME``."""
+    import hashlib
+
+    return hashlib.sha256(_resource(_filename(spec)).read_bytes()).hexdigest()
 
 
 def _resource(filename: str):

@@ -63,6 +63,7 @@ import numpy as np
 
 from verigan._errors import ProblemError
 from verigan.optimize.search import Search, SearchError
+from verigan.reach.cells import RUNWAY_SAFE_LOWER, RUNWAY_SAFE_UPPER
 from verigan.reach.dynamics import PAPER_COEFFS as PAPER_COEFFS
 
 EMBEDDED = "embedded:"
@@ -210,8 +211,8 @@ def embedded_problem(settings: Settings | None = None) -> Problem:
         state_lower=(-11.0, -30.0),
         state_upper=(11.0, 30.0),
         grid=(64, 64),
-        safe_lower=(-10.0, -math.inf),
-        safe_upper=(10.0, math.inf),
+        safe_lower=RUNWAY_SAFE_LOWER,
+        safe_upper=RUNWAY_SAFE_UPPER,
         initial_lower=(-10.0, -10.0),
         initial_upper=(10.0, 10.0),
         max_steps=50,

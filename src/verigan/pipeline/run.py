@@ -290,27 +290,24 @@ def compute_bounds(
 
 
 def reachability(problem: Problem, table) -> dict:
-    """P1 and P2 from a control table; the dynamics is the taxi model or the problem's own function."""
-    from verigan.reach import p1, p2, successors
+    """P1 and P2 from a control table (`verigan.reach.analysis`, as `verigan reach`); the dynamics is the taxi
+    model or the problem's own function."""
+    from verigan.reach import analysis, successors
 
     part = table.partition
     grid_exit = problem.settings.grid_exit
-    unusable = np.zeros(part.n_cells, dtype=bool)
+    unusable = None
     if problem.taxi:
-        table, unusable = usable_table(table)
-        graph = successors.from_table(table, grid_exit=grid_exit)
+        graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit)
     else:
         lo, hi = user_successor_boxes(problem, part.lower, part.upper, table.phi_min, table.phi_max)
         graph = successors.successor_graph(part, lo, hi, grid_exit=grid_exit)
-    failure = (part.lower < np.asarray(problem.safe_lower)).any(axis=1) | (
-        part.upper > np.asarray(problem.safe_upper)
-    ).any(axis=1)
-    r1 = p1.solve(graph, failure)
-    init = p2.initial_set(
-        part, np.asarray(problem.initial_lower), np.asarray(problem.initial_upper), grid_exit=grid_exit
-    )
-    r2 = p2.solve(graph, init, max_steps=problem.max_steps)
-    return {"graph": graph, "p1": r1, "p2": r2, "failure": failure, "unusable": unusable}
+    failure = part.failure(problem.safe_lower, problem.safe_upper)
+    r = analysis.solve(
+        graph, part, failure, problem.initial_lower, problem.initial_upper, max_steps=problem.max_steps,
+        unusable=unusable,
+    )  # fmt: skip
+    return {"graph": r.graph, "p1": r.p1, "p2": r.p2, "failure": r.failure, "unusable": r.unusable, "result": r}
 
 
 def refined_reachability(problem: Problem, table, paper: dict, control, store, bounds_key, workers, progress) -> dict:
@@ -351,40 +348,10 @@ def refined_reachability(problem: Problem, table, paper: dict, control, store, b
 
 
 def usable_table(table):
-    """The table with cells the taxi's corner rule cannot use made unknown, and which those were.
+    """`verigan.reach.analysis.usable`: the table with the cells the corner rule cannot use made unknown."""
+    from verigan.reach.analysis import usable
 
-    A cell whose bounds reach |φ| ≥ 90°, or whose corner trajectories turn past |θ| = 90° within a step, has
-    no sound successor box by `verigan.reach.dynamics.successor_boxes`: it becomes unknown (failing in P1,
-    reaching everywhere in P2), which is sound, instead of stopping the run.
-    """
-    from verigan.reach.cells import ControlTable
-    from verigan.reach.dynamics import successor_boxes
-
-    part = table.partition
-    known = ~table.unknown()
-    bad = known & ((np.abs(table.phi_min) >= 90.0) | (np.abs(table.phi_max) >= 90.0))
-    rest = np.flatnonzero(known & ~bad)
-    try:
-        successor_boxes(part.lower[rest], part.upper[rest], table.phi_min[rest], table.phi_max[rest])
-        rest = rest[:0]  # all fine together: no need to look at each
-    except ProblemError:
-        pass
-    for c in rest:
-        try:
-            successor_boxes(
-                part.lower[c : c + 1],
-                part.upper[c : c + 1],
-                table.phi_min[c : c + 1],
-                table.phi_max[c : c + 1],
-            )
-        except ProblemError:
-            bad[c] = True
-    if not bad.any():
-        return table, bad
-    nan = np.where(bad, np.nan, 1.0)
-    return ControlTable(
-        part, table.phi_min * nan, table.phi_max * nan, table.gap_min, table.gap_max, table.converged
-    ), bad
+    return usable(table)
 
 
 def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
@@ -541,7 +508,8 @@ def run(
     Returns:
         The summary (as written to summary.json).
     """
-    from verigan.reach.cells import ControlTable, Grid, Partition
+    from verigan.reach.analysis import reach_arrays
+    from verigan.reach.cells import ControlTable, Grid, Partition, bounds_arrays
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -565,21 +533,15 @@ def run(
         Partition.from_grid(grid), b["phi_min"], b["phi_max"], b["gap_min"], b["gap_max"], b["converged"]
     )
     bounds_path = out / "bounds.npz"
-    write_npz_atomic(
-        bounds_path,
-        {
-            "p_edges": p_edges,
-            "theta_edges": t_edges,
-            **{k: b[k].reshape(grid.shape) for k in ("phi_min", "phi_max", "gap_min", "gap_max", "converged")},
-            "n_splits_min": b["n_splits"][:, 0].reshape(grid.shape),
-            "n_splits_max": b["n_splits"][:, 1].reshape(grid.shape),
-            "settings": np.array(json.dumps(problem.to_dict(), sort_keys=True)),
-            "settings_hash": np.array(info["key"]),
-        },
-    )
+    cells = {**b, "n_splits_min": b["n_splits"][:, 0], "n_splits_max": b["n_splits"][:, 1]}
+    settings = json.dumps(problem.to_dict(), sort_keys=True)
+    write_npz_atomic(bounds_path, bounds_arrays(grid, cells, settings=settings, settings_hash=info["key"]))
 
     start = time.perf_counter()
     reach = reachability(problem, table)
+    reach_path = out / "reach.npz"  # the successor graph of the table, in the layout of `verigan reach`
+    init = (problem.initial_lower, problem.initial_upper)
+    write_npz_atomic(reach_path, reach_arrays(reach["result"], grid, *init, max_steps=problem.max_steps, margin=0.0))
     if problem.reach.method != "paper":
         reach = refined_reachability(problem, table, reach, nets.control, store, info["key"], workers, progress)
     timings["reach"] = time.perf_counter() - start
@@ -692,6 +654,7 @@ def run(
         "report": str(out / "report.html"),
         "summary": str(out / "summary.json"),
         "bounds": str(bounds_path),
+        "reach": str(reach_path),
         "store": str(store.root),
     }
     page = report_page(summary, figures)

@@ -24,6 +24,9 @@ from verigan._typing import Array, BoolArray, IntArray
 
 RUNWAY_HALF_WIDTH = 10.0
 """|p| beyond this (metres) is off the runway: the failure region of P1."""
+RUNWAY_SAFE_LOWER = (-RUNWAY_HALF_WIDTH, -np.inf)
+RUNWAY_SAFE_UPPER = (RUNWAY_HALF_WIDTH, np.inf)
+"""The taxi's safe box (p m, θ deg): the runway, any heading (`Partition.failure`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,9 +118,15 @@ class Partition:
         """(C,) cell areas in m·deg."""
         return np.prod(self.upper - self.lower, axis=1)
 
+    def failure(self, safe_lower, safe_upper) -> BoolArray:
+        """(C,) the failure cells of P1: those not inside the safe box ``[safe_lower, safe_upper]`` (2,)."""
+        lo, hi = np.asarray(safe_lower, dtype=np.float64), np.asarray(safe_upper, dtype=np.float64)
+        return np.asarray((self.lower < lo).any(axis=1) | (self.upper > hi).any(axis=1), dtype=bool)
+
     def off_runway(self) -> BoolArray:
-        """(C,) cells reaching past the runway: p_min < −10 or p_max > 10 (the paper's failure cells)."""
-        return (self.lower[:, 0] < -RUNWAY_HALF_WIDTH) | (self.upper[:, 0] > RUNWAY_HALF_WIDTH)
+        """(C,) cells reaching past the runway: p_min < −10 or p_max > 10 (the paper's failure cells, the
+        taxi's `failure` set)."""
+        return self.failure(RUNWAY_SAFE_LOWER, RUNWAY_SAFE_UPPER)
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,6 +165,21 @@ class BoundsFile:
 
 REQUIRED_KEYS = ("p_edges", "theta_edges", "phi_min", "phi_max")
 OPTIONAL_CELL_KEYS = ("gap_min", "gap_max", "converged")
+CELL_KEYS = ("phi_min", "phi_max", "gap_min", "gap_max", "converged", "n_splits_min", "n_splits_max")
+"""The per-cell arrays of a bounds file, (n_p, n_θ) each."""
+
+
+def bounds_arrays(grid: Grid, cells: dict, *, settings: str, settings_hash: str) -> dict:
+    """The arrays of a bounds ``.npz``, the layout `load_bounds` reads: the grid's edges, the `CELL_KEYS` of
+    ``cells`` (flat C order or (n_p, n_θ), as given), the settings (JSON) and their hash. The one writer of
+    that layout (``verigan bounds`` and ``verigan run``)."""
+    return {
+        "p_edges": grid.p_edges,
+        "theta_edges": grid.theta_edges,
+        **{k: np.asarray(cells[k]).reshape(grid.shape) for k in CELL_KEYS},
+        "settings": np.array(settings),
+        "settings_hash": np.array(settings_hash),
+    }
 
 
 def load_bounds(path) -> BoundsFile:

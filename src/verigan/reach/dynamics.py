@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from verigan._errors import ProblemError
-from verigan._typing import Array
+from verigan._typing import Array, BoolArray
 
 PAPER_COEFFS = (-0.74, -0.44)
 """The paper's steering law φ = −0.74 p̂ − 0.44 θ̂ (degrees) from the controller's outputs (p̂, θ̂): the default
@@ -102,6 +102,16 @@ def successor_boxes(
     next_lower[idx, 0], next_lower[idx, 1] = p_lo - margin, t_lo - margin
     next_upper[idx, 0], next_upper[idx, 1] = p_hi + margin, t_hi + margin
     return next_lower, next_upper
+
+
+def corner_rule_applies(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> BoolArray:
+    """(C,) the cells with control bounds on which `successor_boxes` is sound: |φ| < 90° and both corner
+    headings within (−90°, 90°) for the whole step (the checks `successor_boxes` refuses on), cell by cell."""
+    known = np.isfinite(phi_min) & np.isfinite(phi_max)
+    ok = known & (np.abs(phi_min) < 90.0) & (np.abs(phi_max) < 90.0)
+    idx = np.flatnonzero(ok)
+    ok[idx] = corner_step(lower[idx], upper[idx], phi_min[idx], phi_max[idx])[2] < 90.0
+    return ok
 
 
 def corner_step(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[tuple, tuple, Array]:

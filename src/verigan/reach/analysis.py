@@ -1,0 +1,98 @@
+"""P1 and P2 from per-cell control bounds, the one route both `verigan reach` and `verigan run` take, and the
+layout of its results file (``reach.npz``).
+
+The taxi's successor graph is the paper's (`verigan.reach.successors.from_table`) on the cells where the corner
+rule is sound; a cell whose bounds reach |φ| ≥ 90°, or whose corner headings turn past |θ| = 90° within a
+step, is made unknown (`usable`): failing in P1, reaching everywhere in P2, which is sound, instead of
+stopping the analysis. The failure cells are those not inside the problem's safe box
+(`verigan.reach.cells.Partition.failure`; the taxi's: |p| ≤ 10 m, the runway).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from verigan._typing import BoolArray
+from verigan.reach import p1, p2
+from verigan.reach.cells import ControlTable, Grid, Partition
+from verigan.reach.dynamics import corner_rule_applies
+from verigan.reach.successors import SuccessorGraph, from_table
+
+
+@dataclass(frozen=True, eq=False)
+class ReachResult:
+    """P1 and P2 on one successor graph.
+
+    Attributes:
+        graph: the successor graph; p1, p2: the verdicts.
+        failure: (C,) the failure cells (not inside the safe box); unusable: (C,) cells made unknown (`usable`).
+    """
+
+    graph: SuccessorGraph
+    p1: p1.P1Result
+    p2: p2.P2Result
+    failure: BoolArray
+    unusable: BoolArray
+
+
+def usable(table: ControlTable) -> tuple[ControlTable, BoolArray]:
+    """The table with the cells the corner rule cannot use made unknown, and which those were."""
+    part = table.partition
+    bad = ~table.unknown() & ~corner_rule_applies(part.lower, part.upper, table.phi_min, table.phi_max)
+    if not bad.any():
+        return table, bad
+    nan = np.where(bad, np.nan, 1.0)
+    return ControlTable(
+        part, table.phi_min * nan, table.phi_max * nan, table.gap_min, table.gap_max, table.converged
+    ), bad
+
+
+def taxi_graph(table: ControlTable, *, grid_exit: str = "clamp", margin: float = 0.0):
+    """The paper's successor graph of the usable cells (`usable`) and which cells were not."""
+    table, unusable = usable(table)
+    return from_table(table, grid_exit=grid_exit, margin=margin), unusable
+
+
+def solve(
+    graph: SuccessorGraph,
+    partition: Partition,
+    failure: BoolArray,
+    initial_lower,
+    initial_upper,
+    *,
+    max_steps: int,
+    unusable: BoolArray | None = None,
+) -> ReachResult:
+    """P1 (which cells never reach a failure cell) and P2 (the reachable sets from the initial box)."""
+    r1 = p1.solve(graph, failure)
+    init = p2.initial_set(partition, initial_lower, initial_upper, grid_exit=graph.grid_exit)
+    r2 = p2.solve(graph, init, max_steps=max_steps)
+    none = np.zeros(partition.n_cells, dtype=bool)
+    return ReachResult(graph, r1, r2, failure, none if unusable is None else unusable)
+
+
+def reach_arrays(result: ReachResult, grid: Grid, initial_lower, initial_upper, *, max_steps: int, margin: float):
+    """The arrays of a ``reach.npz`` (the paper's graph): maps (n_p, n_θ), P2 sets (steps + 1, n_p, n_θ), the
+    grid and the analysis' settings. The one writer of that layout (``verigan reach`` and ``verigan run``)."""
+    r1, r2 = result.p1, result.p2
+    return dict(
+        safe=r1.safe.reshape(grid.shape),
+        failing=r1.failing.reshape(grid.shape),
+        off_runway=r1.off_runway.reshape(grid.shape),
+        reach=r2.reach.reshape((-1,) + grid.shape),
+        converged_step=np.int64(r2.converged_step),
+        left_grid=r2.left_grid,
+        reached_unknown=r2.reached_unknown,
+        p_edges=grid.p_edges,
+        theta_edges=grid.theta_edges,
+        init_p=np.array([initial_lower[0], initial_upper[0]], dtype=np.float64),
+        init_theta=np.array([initial_lower[1], initial_upper[1]], dtype=np.float64),
+        max_steps=np.int64(max_steps),
+        grid_exit=np.str_(result.graph.grid_exit),
+        margin=np.float64(margin),
+        method=np.str_("paper"),
+        steps_per_edge=np.int64(1),
+        times=np.arange(r2.reach.shape[0], dtype=np.int64),
+    )

@@ -1,0 +1,45 @@
+"""One route from network to report: `verigan bounds` then `verigan reach` give exactly what `verigan run` gives
+on the same problem (the embedded default, on a small grid)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from verigan.cli.main import main
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_bounds_then_reach_give_what_run_gives_on_the_embedded_default(tmp_path, capsys):
+    grid, search = ["--grid", "6", "5"], ["--tol", "0.05", "--max-splits", "30"]
+    run = tmp_path / "run"
+    options = ["--recall-images", "0", "--no-simulate", "--workers", "1"]
+    assert main(["run", *grid, *search, *options, "--out", str(run)]) == 0
+    bounds, reach = tmp_path / "b.npz", tmp_path / "r.npz"
+    networks = ["--generator", "embedded:supervised", "--controller", "embedded:controller"]
+    assert main(["bounds", *networks, *grid, *search, "--workers", "1", "--out", str(bounds)]) == 0
+    assert main(["reach", "--bounds", str(bounds), "--out", str(reach), "--no-figures"]) == 0
+    capsys.readouterr()
+    for ours, theirs in ((bounds, run / "bounds.npz"), (reach, run / "reach.npz")):
+        with np.load(ours) as a, np.load(theirs) as b:
+            shared = (set(a.files) & set(b.files)) - {"settings", "settings_hash"}
+            assert {"phi_min", "safe", "reach"} & shared
+            for key in sorted(shared):
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    with np.load(reach) as r:
+        assert r["reach"][0].any() and r["reach"].shape[1:] == (6, 5) and r["off_runway"].any()
+
+
+def test_every_network_option_takes_embedded_names(tmp_path, capsys):
+    """``embedded:NAME`` goes wherever a network file goes (here: net info, net convert, net compose, and a
+    wrong name is one error line)."""
+    from tests._cli import one_line_error
+
+    assert main(["net", "info", "embedded:controller"]) == 0
+    assert "128" in capsys.readouterr().out
+    assert main(["net", "convert", "embedded:supervised", str(tmp_path / "g.onnx")]) == 0
+    composed = tmp_path / "full.nnet"
+    args = ["net", "compose", "--generator", "embedded:supervised", "--controller", "embedded:controller"]
+    assert main([*args, "--image-scale", "0.5", "--image-shift", "0.5", "--out", str(composed)]) == 0
+    capsys.readouterr()
+    one_line_error(capsys, ["net", "info", "embedded:nosuch"], "embedded:nosuch: no such embedded network")
