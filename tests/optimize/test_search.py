@@ -48,3 +48,22 @@ def test_maximize_and_control_bounds_take_the_search_whole_or_by_field(rng):
     np.testing.assert_array_equal(c.phi_max, d.phi_max)
     with pytest.raises(TypeError, match="unknown search setting"):
         maximize(net, lo, hi, [1.0], s, tolerance=1.0)
+
+
+def test_the_shared_steps_select_and_bisect(rng):
+    """`select_per_owner` takes each owner's lowest keys within its allowance (ties in row order); `bisect`
+    halves each box at the middle of its chosen input, lower halves first."""
+    from verigan.optimize.bab import bisect, select_per_owner
+
+    owner = rng.integers(0, 5, 40)
+    key = rng.integers(0, 6, 40).astype(float)
+    allowance = np.array([0, 1, 2, 3, 40])
+    got = select_per_owner(key, owner, allowance)
+    want = [i for o in range(5) for i in sorted(np.flatnonzero(owner == o), key=lambda i: (key[i], i))[: allowance[o]]]
+    assert got.tolist() == want
+    lo, hi = np.zeros((2, 3)), np.array([[1.0, 2.0, 4.0], [8.0, 1.0, 1.0]])
+    child_lo, child_hi = bisect(lo, hi, np.array([2, 0]))
+    np.testing.assert_array_equal(child_hi[:2], [[1.0, 2.0, 2.0], [4.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(child_lo[2:], [[0.0, 0.0, 2.0], [4.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(child_lo[:2], lo)
+    np.testing.assert_array_equal(child_hi[2:], hi)

@@ -206,54 +206,206 @@ def maximize(
         `OptimizeResult` for all problems, in order.
     """
     search = search_of(search, overrides)
-    tol, max_splits, branching, alpha_steps = search.tol, search.max_splits, search.branching, search.alpha_steps
-    batch_size, max_active, splits_per_round = search.batch_size, search.max_active, search.splits_per_round
     lower, upper = check_boxes(network, lower, upper)
-    layers = Layers.of(network)
-    smear = branching in ("sensitivity", "mixed")
-    n_problems, n = lower.shape
-    c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
-    root_width = np.where(upper > lower, upper - lower, 1.0)
+    state = _BranchAndBound(Layers.of(network), lower, upper, c, search)
+    results = []
+    while state.admit():
+        state.prune()
+        finished = state.finish()
+        if finished is not None:
+            results.append(finished)
+            if on_finish is not None:
+                on_finish(finished)
+            continue
+        state.branch()
+    return _in_order(results)
 
-    best = np.full(n_problems, -np.inf)
-    best_x = (lower + upper) / 2
-    pruned = np.full(n_problems, -np.inf)
-    splits = np.zeros(n_problems, dtype=np.int64)
-    done = np.zeros(n_problems, dtype=bool)
-    pool = _Pool.empty(n)
-    inherited_rows = _Inheritance(layers.hidden_width)
-    next_problem = 0
-    active = np.empty(0, dtype=np.int64)
 
-    def bound_boxes(lo, hi, owner, start=None, candidates=None):
+def _in_order(results: list[OptimizeResult]) -> OptimizeResult:
+    """The results of every group of finished problems, by problem index."""
+    index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
+    order = np.argsort(index)
+    return OptimizeResult(
+        index[order],
+        *(np.concatenate([getattr(r, f.name) for r in results])[order] for f in fields(OptimizeResult)[1:]),
+    )
+
+
+def select_per_owner(key: Array, owner: IntArray, allowance: IntArray) -> IntArray:
+    """Rows of each owner's ``allowance[owner]`` lowest ``key`` values (ties in row order): the sub-boxes a
+    branch and bound splits next (`maximize`, and `verigan.recall.certified_distance`)."""
+    order = np.lexsort((key, owner))
+    owner_sorted = owner[order]
+    starts = np.searchsorted(owner_sorted, owner_sorted, side="left")
+    rank = np.arange(order.size) - starts
+    return order[rank < allowance[owner_sorted]]
+
+
+def bisect(lo: Array, hi: Array, dim: IntArray) -> tuple[Array, Array]:
+    """The two halves of boxes ``(B, n)`` cut at the middle of input ``dim`` (B,): ``(lower, upper)`` corners
+    ``(2B, n)``, the lower halves first."""
+    rows = np.arange(dim.size)
+    cut = (lo[rows, dim] + hi[rows, dim]) / 2
+    left_hi = hi.copy()
+    left_hi[rows, dim] = cut
+    right_lo = lo.copy()
+    right_lo[rows, dim] = cut
+    return np.concatenate([lo, right_lo]), np.concatenate([left_hi, hi])
+
+
+class _BranchAndBound:
+    """The state of one `maximize` call: per problem the best attained value and point, the largest pruned
+    bound, the splits spent; the pool of open sub-boxes; and the window of active problems. Each round is
+    `admit`, `prune`, then `finish` (problems that stop) or `branch` (select, bisect, bound)."""
+
+    def __init__(self, layers: Layers, lower: Array, upper: Array, c, search: Search):
+        self.layers, self.lower, self.upper, self.search = layers, lower, upper, search
+        self.smear = search.branching in ("sensitivity", "mixed")
+        n_problems, self.n = lower.shape
+        self.c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
+        self.root_width = np.where(upper > lower, upper - lower, 1.0)
+        self.best = np.full(n_problems, -np.inf)
+        self.best_x = (lower + upper) / 2
+        self.pruned = np.full(n_problems, -np.inf)
+        self.splits = np.zeros(n_problems, dtype=np.int64)
+        self.done = np.zeros(n_problems, dtype=bool)
+        self.pool = _Pool.empty(self.n)
+        self.inherited = _Inheritance(layers.hidden_width)
+        self.next_problem = 0
+        self.active = np.empty(0, dtype=np.int64)
+
+    @property
+    def n_problems(self) -> int:
+        return self.best.size
+
+    def admit(self) -> bool:
+        """Bring new problems into the active window (their root boxes bounded); False when none is left."""
+        room = self.search.max_active - self.active.size
+        if room > 0 and self.next_problem < self.n_problems:
+            new = np.arange(self.next_problem, min(self.n_problems, self.next_problem + room))
+            self.next_problem = new[-1] + 1
+            ub, score, slot, linear = self.bound(self.lower[new], self.upper[new], new)
+            self.pool = self.pool.extend(self.lower[new], self.upper[new], ub, score, new, slot, linear)
+            self.active = np.concatenate([self.active, new])
+        return self.active.size > 0
+
+    def prune(self) -> None:
+        """Drop the sub-boxes that cannot beat their problem's best value by more than tol, remembering their
+        bounds."""
+        pool = self.pool
+        drop = pool.ub <= self.best[pool.owner] + self.search.tol
+        if drop.any():
+            np.maximum.at(self.pruned, pool.owner[drop], pool.ub[drop])
+            self.inherited.release(pool.slot[drop])
+            self.pool = pool.keep(~drop)
+
+    def finish(self) -> OptimizeResult | None:
+        """The active problems that stop (converged, out of splits or of sub-boxes), removed with their
+        sub-boxes; None when all go on."""
+        tol, pool, best, active = self.search.tol, self.pool, self.best, self.active
+        open_max = np.full(self.n_problems, -np.inf)
+        np.maximum.at(open_max, pool.owner, pool.ub)
+        bound = np.maximum(np.maximum(open_max, self.pruned), best)
+        count = np.bincount(pool.owner, minlength=self.n_problems)
+        stop = (bound[active] - best[active] <= tol) | (self.splits[active] >= self.search.max_splits)
+        stop |= count[active] == 0
+        if not stop.any():
+            return None
+        finished = active[stop]
+        self.ascend(finished[bound[finished] - best[finished] > tol])
+        self.done[finished] = True
+        result = OptimizeResult(
+            finished,
+            best[finished].copy(),
+            bound[finished].copy(),
+            self.best_x[finished].copy(),
+            self.splits[finished].copy(),
+            bound[finished] - best[finished] <= tol,
+        )
+        self.active = active[~stop]
+        self.inherited.release(pool.slot[self.done[pool.owner]])
+        self.pool = pool.keep(~self.done[pool.owner])
+        return result
+
+    def branch(self) -> None:
+        """Select each active problem's most promising sub-boxes, bisect them, bound the children."""
+        chosen = self.select()
+        pool = self.pool
+        lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
+        (parent, parent_live), parent_ub = self.inherited.take(pool.slot[chosen]), pool.ub[chosen]
+        parent_linear = pool.linear[chosen]
+        keep = np.ones(pool.ub.size, dtype=bool)
+        keep[chosen] = False
+        self.pool = pool.keep(keep)
+        np.add.at(self.splits, owner, 1)
+        child_lo, child_hi = self.bisect(lo, hi, score, owner)
+        child_owner = np.concatenate([owner, owner])
+        # the parent's bounds hold on its children: those they already prune need no bound of their own
+        n = self.n
+        a = np.concatenate([parent_linear, parent_linear])
+        inherited = a[:, n] + (a[:, :n] * (child_lo + child_hi) / 2).sum(axis=1)
+        inherited = widen(inherited, inherited + (np.abs(a[:, :n]) * (child_hi - child_lo) / 2).sum(axis=1))[1]
+        inherited = np.minimum(inherited, np.concatenate([parent_ub, parent_ub]))
+        skip = inherited <= self.best[child_owner] + self.search.tol
+        np.maximum.at(self.pruned, child_owner[skip], inherited[skip])
+        go = np.flatnonzero(~skip)
+        child_lo, child_hi, child_owner, inherited = child_lo[go], child_hi[go], child_owner[go], inherited[go]
+        start, candidates = np.concatenate([parent, parent])[go], np.concatenate([parent_live, parent_live])[go]
+        ub, child_score, slot, linear = self.bound(child_lo, child_hi, child_owner, start, candidates)
+        ub = np.minimum(ub, inherited)
+        self.pool = self.pool.extend(child_lo, child_hi, ub, child_score, child_owner, slot, linear)
+
+    def select(self) -> IntArray:
+        """Pool rows of each active problem's k highest-bound sub-boxes (k: `Search.splits_per_round`, within
+        the problem's remaining splits)."""
+        pool, s = self.pool, self.search
+        k = max(1, s.batch_size // (2 * self.active.size)) if s.splits_per_round is None else s.splits_per_round
+        return select_per_owner(-pool.ub, pool.owner, np.minimum(k, s.max_splits - self.splits))
+
+    def bisect(self, lo: Array, hi: Array, score: Array, owner: IntArray) -> tuple[Array, Array]:
+        """The two halves of each box along its highest-scoring input (the widest, relative to the problem's
+        box, for ``"widest"``): lower halves first, then upper halves."""
+        width = hi - lo
+        score = width / self.root_width[owner] if self.search.branching == "widest" else score
+        score = np.where(width > 0, score, -1.0)
+        return bisect(lo, hi, np.argmax(score, axis=1))
+
+    def bound(self, lo, hi, owner, start=None, candidates=None):
         """Bounds, scores, slopes and live neurons of sub-boxes (slope search from ``start``, neurons outside
-        ``candidates`` dead: their parents'), and concrete values at centres and linear-bound corners.
+        ``candidates`` dead: their parents'), and concrete values at centres and linear-bound corners, which
+        raise the best values.
 
-        Boxes are bounded in chunks of ``batch_size``, in problem order.
+        Boxes are bounded in chunks of ``batch_size``, in problem order. Returns ``(ub, score, slot, linear)``.
         """
+        n, s, best = self.n, self.search, self.best
         ub = np.empty(lo.shape[0])
         score = np.empty_like(lo)
         linear = np.empty((lo.shape[0], n + 1))
-        found = np.empty((lo.shape[0], inherited_rows.width), dtype=np.uint8)
-        live = np.empty((lo.shape[0], inherited_rows.width), dtype=bool)
+        found = np.empty((lo.shape[0], self.inherited.width), dtype=np.uint8)
+        live = np.empty((lo.shape[0], self.inherited.width), dtype=bool)
         order = np.argsort(owner, kind="stable")
         points = np.empty((2, lo.shape[0], n))
         screened = np.empty((2, lo.shape[0]))
-        for e in (order[start : start + batch_size] for start in range(0, order.size, batch_size)):
-            above = best[owner[e]] + tol
+        for e in (order[a : a + s.batch_size] for a in range(0, order.size, s.batch_size)):
+            above = best[owner[e]] + s.tol
             ob = objective_upper(
-                layers,
+                self.layers,
                 lo[e],
                 hi[e],
-                c[owner[e]],
-                alpha_steps,
+                self.c[owner[e]],
+                s.alpha_steps,
                 above,
-                smear,
+                self.smear,
                 None if start is None else start[e],
                 None if candidates is None else candidates[e],
             )
-            sensitivity = branching_score(branching, ob.attribution, ob.gradient * (hi[e] - lo[e]) if smear else None)
-            ub[e], score[e], found[e], live[e] = ob.bound, sensitivity, ob.slopes, ob.live
+            smear = ob.gradient * (hi[e] - lo[e]) if self.smear else None
+            ub[e], score[e], found[e], live[e] = (
+                ob.bound,
+                branching_score(s.branching, ob.attribution, smear),
+                ob.slopes,
+                ob.live,
+            )
             linear[e] = np.concatenate([ob.direction, ob.offset[:, None]], axis=1)
             # concrete candidates: the centre and the corner that maximises the linear bound
             points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
@@ -266,123 +418,22 @@ def maximize(
         who, points, values = both[top], points[top], screened.ravel()[top]
         better = values > best[who]
         best[who[better]] = values[better]
-        best_x[who[better]] = points[better]
-        return ub, score, inherited_rows.put(found, live), linear
+        self.best_x[who[better]] = points[better]
+        return ub, score, self.inherited.put(found, live), linear
 
-    def ascend(problems):
+    def ascend(self, problems: IntArray) -> None:
         """Projected sign-gradient ascent from the best points of ``problems`` (those stopping short of tol),
         steps shrinking from a tenth of the box to 1e-5 of it: raises the attained value, so the gap reported
         is nearer the bound's true distance to the maximum."""
         if not problems.size:
             return
-        lo, hi, cp = lower[problems], upper[problems], c[problems]
-        x, value = best_x[problems], best[problems]
-        grad = _value_and_gradient(layers, x, cp)[1]
+        lo, hi, cp = self.lower[problems], self.upper[problems], self.c[problems]
+        x, value = self.best_x[problems], self.best[problems]
+        grad = _value_and_gradient(self.layers, x, cp)[1]
         for step in np.geomspace(0.1, 1e-5, ASCENT_STEPS):
             trial = np.clip(x + step * (hi - lo) * np.sign(grad), lo, hi)
-            trial_value, trial_grad = _value_and_gradient(layers, trial, cp)
+            trial_value, trial_grad = _value_and_gradient(self.layers, trial, cp)
             better = trial_value > value
             x, value = np.where(better[:, None], trial, x), np.where(better, trial_value, value)
             grad = np.where(better[:, None], trial_grad, grad)
-        best[problems], best_x[problems] = value, x
-
-    results = []
-    while True:
-        # admit new problems into the active window
-        room = max_active - active.size
-        if room > 0 and next_problem < n_problems:
-            new = np.arange(next_problem, min(n_problems, next_problem + room))
-            next_problem = new[-1] + 1
-            ub, score, slot, linear = bound_boxes(lower[new], upper[new], new)
-            pool = pool.extend(lower[new], upper[new], ub, score, new, slot, linear)
-            active = np.concatenate([active, new])
-        if active.size == 0:
-            break
-
-        # prune sub-boxes that cannot beat the best value by more than tol, remembering their bounds
-        drop = pool.ub <= best[pool.owner] + tol
-        if drop.any():
-            np.maximum.at(pruned, pool.owner[drop], pool.ub[drop])
-            inherited_rows.release(pool.slot[drop])
-            pool = pool.keep(~drop)
-
-        # current certified bound and stopping rule, per active problem
-        open_max = np.full(n_problems, -np.inf)
-        np.maximum.at(open_max, pool.owner, pool.ub)
-        bound = np.maximum(np.maximum(open_max, pruned), best)
-        count = np.bincount(pool.owner, minlength=n_problems)
-        stop = (bound[active] - best[active] <= tol) | (splits[active] >= max_splits) | (count[active] == 0)
-        if stop.any():
-            finished = active[stop]
-            ascend(finished[bound[finished] - best[finished] > tol])
-            done[finished] = True
-            result = OptimizeResult(
-                finished,
-                best[finished].copy(),
-                bound[finished].copy(),
-                best_x[finished].copy(),
-                splits[finished].copy(),
-                bound[finished] - best[finished] <= tol,
-            )
-            results.append(result)
-            if on_finish is not None:
-                on_finish(result)
-            active = active[~stop]
-            inherited_rows.release(pool.slot[done[pool.owner]])
-            pool = pool.keep(~done[pool.owner])
-            continue
-
-        # select each active problem's k highest-bound sub-boxes
-        k = max(1, batch_size // (2 * active.size)) if splits_per_round is None else splits_per_round
-        order = np.lexsort((-pool.ub, pool.owner))
-        owner_sorted = pool.owner[order]
-        starts = np.searchsorted(owner_sorted, owner_sorted, side="left")
-        rank = np.arange(order.size) - starts
-        allowance = np.minimum(k, max_splits - splits)
-        chosen = order[rank < allowance[owner_sorted]]
-        lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
-        (parent, parent_live), parent_ub = inherited_rows.take(pool.slot[chosen]), pool.ub[chosen]
-        parent_linear = pool.linear[chosen]
-        keep = np.ones(pool.ub.size, dtype=bool)
-        keep[chosen] = False
-        pool = pool.keep(keep)
-        np.add.at(splits, owner, 1)
-
-        # bisect along the chosen dimension and bound the children
-        width = hi - lo
-        score = width / root_width[owner] if branching == "widest" else score
-        score = np.where(width > 0, score, -1.0)
-        dim = np.argmax(score, axis=1)
-        rows = np.arange(dim.size)
-        cut = (lo[rows, dim] + hi[rows, dim]) / 2
-        left_hi = hi.copy()
-        left_hi[rows, dim] = cut
-        right_lo = lo.copy()
-        right_lo[rows, dim] = cut
-        child_lo = np.concatenate([lo, right_lo])
-        child_hi = np.concatenate([left_hi, hi])
-        child_owner = np.concatenate([owner, owner])
-        # the parent's bounds hold on its children: those they already prune need no bound of their own
-        a = np.concatenate([parent_linear, parent_linear])
-        inherited = a[:, n] + (a[:, :n] * (child_lo + child_hi) / 2).sum(axis=1)
-        inherited = widen(inherited, inherited + (np.abs(a[:, :n]) * (child_hi - child_lo) / 2).sum(axis=1))[1]
-        inherited = np.minimum(inherited, np.concatenate([parent_ub, parent_ub]))
-        skip = inherited <= best[child_owner] + tol
-        np.maximum.at(pruned, child_owner[skip], inherited[skip])
-        go = np.flatnonzero(~skip)
-        child_lo, child_hi, child_owner, inherited = child_lo[go], child_hi[go], child_owner[go], inherited[go]
-        start, candidates = np.concatenate([parent, parent])[go], np.concatenate([parent_live, parent_live])[go]
-        ub, child_score, slot, linear = bound_boxes(child_lo, child_hi, child_owner, start, candidates)
-        ub = np.minimum(ub, inherited)
-        pool = pool.extend(child_lo, child_hi, ub, child_score, child_owner, slot, linear)
-
-    index = np.concatenate([r.index for r in results]) if results else np.empty(0, dtype=np.int64)
-    order = np.argsort(index)
-    return OptimizeResult(
-        index[order],
-        np.concatenate([r.value for r in results])[order],
-        np.concatenate([r.bound for r in results])[order],
-        np.concatenate([r.point for r in results])[order],
-        np.concatenate([r.n_splits for r in results])[order],
-        np.concatenate([r.converged for r in results])[order],
-    )
+        self.best[problems], self.best_x[problems] = value, x

@@ -39,6 +39,7 @@ from verigan._parallel import in_processes
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import similar_sizes
 from verigan.networks.network import Network
+from verigan.optimize.bab import bisect, select_per_owner
 
 _EPS = np.finfo(np.float64).eps
 BOXES_PER_CALL = 32
@@ -336,19 +337,10 @@ def certified_distance(
         lo, hi, owner, lb = lo[keep], hi[keep], owner[keep], lb[keep]
         candidate = open_[owner] & (lb < upper[owner] - tol)
         idx = np.flatnonzero(candidate)
-        idx = idx[np.lexsort((lb[idx], owner[idx]))]
-        rank = _rank_in_group(owner[idx])
-        budget = np.minimum(boxes_per_image, max_splits - splits[owner[idx]])
-        idx = idx[rank < budget][: max_batch // 2]
+        idx = idx[select_per_owner(lb[idx], owner[idx], np.minimum(boxes_per_image, max_splits - splits))]
+        idx = idx[: max_batch // 2]
         sel_lo, sel_hi, sel_owner = lo[idx], hi[idx], owner[idx]
-        dim = np.argmax(sel_hi[:, :n_lat] - sel_lo[:, :n_lat], axis=1)
-        rows = np.arange(len(idx))
-        mid = (sel_lo[rows, dim] + sel_hi[rows, dim]) / 2
-        left_hi, right_lo = sel_hi.copy(), sel_lo.copy()
-        left_hi[rows, dim] = mid
-        right_lo[rows, dim] = mid
-        new_lo = np.concatenate([sel_lo, right_lo])
-        new_hi = np.concatenate([left_hi, sel_hi])
+        new_lo, new_hi = bisect(sel_lo, sel_hi, np.argmax(sel_hi[:, :n_lat] - sel_lo[:, :n_lat], axis=1))
         new_owner = np.concatenate([sel_owner, sel_owner])
         new_lb = assess(new_lo, new_hi, new_owner)
         np.add.at(splits, sel_owner, 1)
@@ -401,15 +393,6 @@ def _group_min(values: Array, owner: IntArray, n: int, cap: Array) -> Array:
     out = np.full(n, np.inf)
     np.minimum.at(out, owner, values)
     return np.minimum(out, cap)
-
-
-def _rank_in_group(sorted_owner: IntArray) -> IntArray:
-    """Position of each entry within its run of equal owners (``sorted_owner`` grouped)."""
-    if sorted_owner.size == 0:
-        return sorted_owner
-    starts = np.r_[0, np.flatnonzero(np.diff(sorted_owner)) + 1]
-    first = np.repeat(starts, np.diff(np.r_[starts, sorted_owner.size]))
-    return np.arange(sorted_owner.size) - first
 
 
 def _update_best(upper: Array, z_best: Array, owner: IntArray, d: Array, z: Array) -> None:
