@@ -17,6 +17,12 @@ Job = TypeVar("Job")
 Result = TypeVar("Result")
 
 
+def spans(n: int, size: int) -> list[slice]:
+    """Consecutive slices of ``size`` items (the last shorter) covering ``range(n)``: the fixed chunks every
+    stage stores and computes independently, so that results do not depend on workers or resumption."""
+    return [slice(a, min(a + size, n)) for a in range(0, n, size)]
+
+
 def available_cores() -> int:
     """The cores this process may run on (its CPU affinity where the platform has one, else every core): the
     default number of workers of every command."""

@@ -151,10 +151,10 @@ def test_missing_embedded_networks_are_a_clear_error(tmp_path, monkeypatch):
 
     from verigan.pipeline import embedded_problem
 
-    run_module = importlib.import_module("verigan.pipeline.run")  # the attribute `run` is the function
+    networks_module = importlib.import_module("verigan.pipeline.networks")  # where the networks are loaded
 
     (tmp_path / "verigan" / "data" / "models").mkdir(parents=True)  # an installation without the models
-    monkeypatch.setattr(run_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package))
+    monkeypatch.setattr(networks_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package))
     with pytest.raises(InputError, match=r"generator_supervised.nnet: the shipped networks are missing") as e:
         run(embedded_problem(), tmp_path / "out")
     assert "examples/taxi.toml" in e.value.hint

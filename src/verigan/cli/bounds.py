@@ -22,7 +22,7 @@ from verigan.cli._options import (
     workers_option,
 )
 from verigan.optimize.search import Search
-from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS
+from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, embedded_problem
 
 BOUNDS_VERSION = 7
 
@@ -88,12 +88,12 @@ def _chunk_job(args):
 def _on_ray(net, lo, hi, search, latent_bound, chunk, address, progress) -> None:
     """`control_bounds` of consecutive chunks of ``chunk`` cells as Ray tasks: the chunks `control_bounds` takes
     in one process, each an independent search, so the results are identical."""
-    from verigan._parallel import on_ray
+    from verigan._parallel import on_ray, spans
 
-    spans = [np.arange(a, min(a + chunk, len(lo))) for a in range(0, len(lo), chunk)]
-    jobs = [(net, lo[sp], hi[sp], search, latent_bound) for sp in spans]
+    chunks = [np.arange(len(lo))[sl] for sl in spans(len(lo), chunk)]
+    jobs = [(net, lo[sp], hi[sp], search, latent_bound) for sp in chunks]
     for k, part in on_ray(_chunk_job, jobs, address):
-        progress(spans[k], part)
+        progress(chunks[k], part)
 
 
 def _check_options(*, out: Path, **values) -> None:
@@ -122,6 +122,10 @@ def _show(value) -> str:
     return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in np.atleast_1d(value))
 
 
+TAXI = embedded_problem()
+"""The paper's taxi problem: the defaults of the options that describe one."""
+
+
 @click.command()
 @click.option("--network", type=click.Path(path_type=Path), help="Full network (z1, z2, p, θ) -> φ or (p̂, θ̂).")
 @click.option("--generator", type=click.Path(path_type=Path), help="Compose on the fly: the generator G(z, s).")
@@ -139,15 +143,29 @@ def _show(value) -> str:
 @click.option(
     "--image-scale",
     type=float,
-    default=0.5,
+    default=TAXI.image_scale,
     show_default=True,
     help="With --generator: controller sees scale·G + shift.",
 )
-@click.option("--image-shift", type=float, default=0.5, show_default=True)
-@click.option("--latent-bound", type=float, default=0.8, show_default=True, help="Latent box [-b, b]².")
+@click.option("--image-shift", type=float, default=TAXI.image_shift, show_default=True)
+@click.option("--latent-bound", type=float, default=TAXI.latent_bound, show_default=True, help="Latent box [-b, b]².")
 @click.option("--grid", nargs=2, type=int, default=(128, 128), show_default=True, metavar="N_P N_THETA")
-@click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="P0 P1")
-@click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="T0 T1")
+@click.option(
+    "--p-range",
+    nargs=2,
+    type=float,
+    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
+    show_default=True,
+    metavar="P0 P1",
+)
+@click.option(
+    "--theta-range",
+    nargs=2,
+    type=float,
+    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
+    show_default=True,
+    metavar="T0 T1",
+)
 @click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
 @search_options(Search())
 @workers_option("Processes, each with one BLAS thread, working on chunks of --chunk cells.")

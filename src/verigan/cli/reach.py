@@ -32,9 +32,13 @@ from verigan.cli._options import (
     write_npz,
 )
 from verigan.optimize.search import Search
-from verigan.pipeline.problem import PAPER_COEFFS
+from verigan.pipeline.problem import PAPER_COEFFS, embedded_problem
 
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
+
+
+TAXI = embedded_problem()
+"""The paper's taxi problem: the defaults of the options that describe one."""
 
 
 @click.command()
@@ -56,7 +60,7 @@ METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
     "--init-p",
     nargs=2,
     type=float,
-    default=(-10.0, 10.0),
+    default=(TAXI.initial_lower[0], TAXI.initial_upper[0]),
     show_default=True,
     metavar="LO HI",
     help="P2 initial region, crosstrack error p (m).",
@@ -65,12 +69,14 @@ METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
     "--init-theta",
     nargs=2,
     type=float,
-    default=(-10.0, 10.0),
+    default=(TAXI.initial_lower[1], TAXI.initial_upper[1]),
     show_default=True,
     metavar="LO HI",
     help="P2 initial region, heading error θ (degrees).",
 )
-@click.option("--max-steps", type=click.IntRange(min=0), default=50, show_default=True, help="P2 steps (1 s each).")
+@click.option(
+    "--max-steps", type=click.IntRange(min=0), default=TAXI.max_steps, show_default=True, help="P2 steps (1 s each)."
+)
 @click.option(
     "--grid-exit",
     type=click.Choice(["clamp", "fail"]),
@@ -107,7 +113,7 @@ METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 @click.option(
     "--latent-bound",
     type=click.FloatRange(min=0.0),
-    default=0.8,
+    default=TAXI.latent_bound,
     show_default=True,
     help="With --network: latent box [-B, B]² (as `verigan bounds`).",
 )
@@ -173,8 +179,22 @@ METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
     metavar="N_P N_THETA",
     help="With --network and no --bounds: the grid (as `verigan bounds`).",
 )
-@click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="LO HI")
-@click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="LO HI")
+@click.option(
+    "--p-range",
+    nargs=2,
+    type=float,
+    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
+    show_default=True,
+    metavar="LO HI",
+)
+@click.option(
+    "--theta-range",
+    nargs=2,
+    type=float,
+    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
+    show_default=True,
+    metavar="LO HI",
+)
 @workers_option("Processes for the network's bounds.")
 @click.option(
     "--store",

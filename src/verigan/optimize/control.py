@@ -10,6 +10,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan._parallel import in_processes
+from verigan._parallel import spans as chunk_spans
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.networks.network import Network
 from verigan.optimize.bab import OptimizeResult, maximize
@@ -148,7 +149,7 @@ def _in_chunks(network, state_lower, state_upper, search, latent_bound, workers,
     state_lower, state_upper = np.asarray(state_lower, dtype=np.float64), np.asarray(state_upper, dtype=np.float64)
     cell_boxes(state_lower, state_upper, latent_bound)  # validate here, not in a worker
     n = state_lower.shape[0]
-    spans = [np.arange(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+    spans = [np.arange(n)[sl] for sl in chunk_spans(n, chunk)]
     parts: dict[int, ControlBounds] = {}
     if workers == 1:
         for k, sp in enumerate(spans):

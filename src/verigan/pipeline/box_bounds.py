@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from verigan._parallel import spans
 from verigan.optimize.search import Search
 from verigan.pipeline.store import Store, key_of
 
@@ -60,9 +61,8 @@ class StoredBounds:
         lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
         n = lower.shape[0]
         phi_min, phi_max = np.full(n, np.nan), np.full(n, np.nan)
-        spans = [slice(a, min(a + CHUNK, n)) for a in range(0, n, CHUNK)]
         todo = []
-        for sl in spans:
+        for sl in spans(n, CHUNK):
             key = key_of(self._settings(), lower[sl], upper[sl])
             chunk = self.store.chunks(key).get(0)
             if chunk is not None and chunk["phi_min"].shape == (sl.stop - sl.start,):

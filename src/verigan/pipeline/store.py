@@ -17,6 +17,7 @@ import os
 import re
 import zipfile
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,17 @@ import numpy as np
 from verigan._errors import StoreError
 
 _CHUNK = re.compile(r"^chunk-(\d{5,})\.npz$")
+
+STORE_VERSION = 7
+"""The version of what the stages store, part of every stage's key: a change of layout or meaning bumps it."""
+
+Progress = Callable[[str, int, int], None]
+"""``progress(stage, done, total)``: stage is "bounds", "refine", "recall" or "simulate"."""
+
+
+def no_progress(stage: str, done: int, total: int) -> None:
+    """A `Progress` that shows nothing."""
+    del stage, done, total
 
 
 def key_of(*parts) -> str:

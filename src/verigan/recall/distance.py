@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verigan._errors import InputError
-from verigan._parallel import in_processes
+from verigan._parallel import in_processes, spans
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import similar_sizes
 from verigan.networks.network import Network
@@ -370,14 +370,14 @@ def _chunk_job(args) -> Distances:
 def _in_chunks(generator, images, states, options, chunk, workers, progress) -> Distances:
     """`certified_distance` on chunks of ``chunk`` images, in order or in ``workers`` spawned processes."""
     n = images.shape[0]
-    spans = [slice(a, min(a + chunk, n)) for a in range(0, n, chunk)]
-    jobs = [(generator, images[sp], states[sp], options) for sp in spans]
+    chunks = spans(n, chunk)
+    jobs = [(generator, images[sp], states[sp], options) for sp in chunks]
     say = progress or (lambda done, total: None)
     parts: dict[int, Distances] = {}
     for k, part in in_processes(_chunk_job, jobs, workers):
         parts[k] = part
-        say(sum(spans[j].stop - spans[j].start for j in parts), n)
-    ordered = [parts[k] for k in range(len(spans))]
+        say(sum(chunks[j].stop - chunks[j].start for j in parts), n)
+    ordered = [parts[k] for k in range(len(chunks))]
     return Distances(
         lower=np.concatenate([d.lower for d in ordered]),
         upper=np.concatenate([d.upper for d in ordered]),

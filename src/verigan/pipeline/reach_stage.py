@@ -1,0 +1,116 @@
+"""The reachability stage: P1 and P2 from the control table (`verigan.reach.analysis`, the route `verigan
+reach` takes), with the problem's own dynamics when it has one, or refined with the network
+(`verigan.reach.multistep`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from verigan._errors import ProblemError, VeriganError
+from verigan.pipeline.problem import Problem, load_dynamics
+from verigan.pipeline.store import write_npz_atomic
+
+
+def reachability(problem: Problem, table) -> dict:
+    """P1 and P2 from a control table (`verigan.reach.analysis`, as `verigan reach`); the dynamics is the taxi
+    model or the problem's own function."""
+    from verigan.reach import analysis, successors
+
+    part = table.partition
+    grid_exit = problem.settings.grid_exit
+    unusable = None
+    if problem.taxi:
+        graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit)
+    else:
+        lo, hi = user_successor_boxes(problem, part.lower, part.upper, table.phi_min, table.phi_max)
+        graph = successors.successor_graph(part, lo, hi, grid_exit=grid_exit)
+    failure = part.failure(problem.safe_lower, problem.safe_upper)
+    r = analysis.solve(
+        graph, part, failure, problem.initial_lower, problem.initial_upper, max_steps=problem.max_steps,
+        unusable=unusable,
+    )  # fmt: skip
+    return {"graph": r.graph, "p1": r.p1, "p2": r.p2, "failure": r.failure, "unusable": r.unusable, "result": r}
+
+
+def refined_reachability(problem: Problem, table, paper: dict, control, store, bounds_key, workers, progress) -> dict:
+    """P1 and P2 by `verigan.reach.multistep` (``problem.reach``): sub-cell or unrolled edges refined with the
+    network; the paper's verdicts stay beside them (``paper``) for the report's comparison."""
+    from verigan.pipeline.box_bounds import StoredBounds
+    from verigan.reach import multistep, p2
+
+    rs, s = problem.reach, problem.settings
+    steps = rs.steps_per_edge if rs.method == "unrolled" else 1
+    usable, _ = usable_table(table)
+    init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
+    bounds = StoredBounds(control, {"bounds_key": bounds_key}, s.search, problem.latent_bound, store, workers=workers)
+    with bounds as bounds_fn:
+        out = multistep.refine_edges(
+            usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
+            grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget,
+            progress=lambda d: progress("refine", d["round"], d["round"] + 1),
+        )  # fmt: skip
+        boxes = {"computed": bounds_fn.computed, "stored": bounds_fn.found}
+    safe_on = paper["p1"].safe[~paper["failure"]]
+    return {
+        **paper,
+        "graph": out.edges.graph,
+        "p1": out.p1,
+        "p2": out.p2,
+        "paper": {"p1": paper["p1"], "p2": paper["p2"]},
+        "refinement": {
+            "rounds": out.rounds,
+            "boxes": out.boxes,
+            "boxes_computed": boxes["computed"],
+            "stopped": out.stopped,
+            "paper_p1_safe_cells": int(safe_on.sum()),
+            "paper_p2_final_cells": int(paper["p2"].reach[-1].sum()),
+            "paper_p2_converged_step": int(paper["p2"].converged_step),
+        },
+    }
+
+
+def usable_table(table):
+    """`verigan.reach.analysis.usable`: the table with the cells the corner rule cannot use made unknown."""
+    from verigan.reach.analysis import usable
+
+    return usable(table)
+
+
+def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
+    """Call the problem's dynamics function on the cells with bounds (NaN rows for the rest); check it."""
+    fn = load_dynamics(problem.dynamics, source=problem.source)
+    known = np.isfinite(phi_min) & np.isfinite(phi_max)
+    idx = np.flatnonzero(known)
+    out_lo = np.full(lower.shape, np.nan)
+    out_hi = np.full(upper.shape, np.nan)
+    if idx.size == 0:
+        return out_lo, out_hi
+    where = f"{problem.source}: dynamics {problem.dynamics!r}"
+    try:
+        result = fn(lower[idx].copy(), upper[idx].copy(), phi_min[idx].copy(), phi_max[idx].copy())
+    except VeriganError:
+        raise
+    except Exception as e:  # noqa: BLE001 - user code
+        raise ProblemError(f"{where}: raised {type(e).__name__}: {e}") from None
+    if not (isinstance(result, tuple) and len(result) == 2):
+        raise ProblemError(f"{where}: must return (lower (C, 2), upper (C, 2)), got {type(result).__name__}")
+    lo, hi = (np.asarray(a, dtype=np.float64) for a in result)
+    if lo.shape != (idx.size, 2) or hi.shape != (idx.size, 2):
+        raise ProblemError(f"{where}: returned shapes {lo.shape} and {hi.shape}, expected ({idx.size}, 2) each")
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (lo > hi).any():
+        raise ProblemError(f"{where}: returned boxes that are not finite or have lower > upper")
+    out_lo[idx], out_hi[idx] = lo, hi
+    return out_lo, out_hi
+
+
+def save_reach(path, problem: Problem, result) -> None:
+    """Write a `verigan.reach.analysis.ReachResult` of the paper's graph as a ``reach.npz``
+    (`verigan.reach.analysis.reach_arrays`, the layout of ``verigan reach``)."""
+    from verigan.reach.analysis import reach_arrays
+    from verigan.reach.cells import Grid
+
+    init = (problem.initial_lower, problem.initial_upper)
+    arrays = reach_arrays(result, Grid(*problem.edges()), *init, max_steps=problem.max_steps, margin=0.0)
+    write_npz_atomic(path, arrays)
