@@ -111,3 +111,24 @@ def test_workers_give_the_results_of_one_process(tmp_path, rng):
         for key in ("phi_min", "phi_max", "gap_min", "gap_max", "n_splits_min", "n_splits_max"):
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)  # the same chunks: bit for bit
         assert np.isfinite(b["phi_min"]).all()
+
+
+def test_every_search_option_is_checked_once_and_named(tmp_path, rng, capsys):
+    """The search options are one `Search`, checked by its own rules: each bad value is one line naming the
+    option, in `verigan bounds` and `verigan reach` alike; `verigan run` names the setting."""
+    from tests._cli import one_line_error
+    from tests.pipeline._fixtures import write_problem
+
+    path = _net(tmp_path, rng)
+    for flags, message in (
+        (("--splits-per-round", "0"), "--splits-per-round 0: must be at least 1"),
+        (("--alpha-steps", "-2"), "--alpha-steps -2: must be at least 0"),
+        (("--max-active", "0"), "--max-active 0: must be at least 1"),
+    ):
+        one_line_error(capsys, bounds_args(path, tmp_path / "x.npz", (4, 3), *flags), message)
+        args = ["reach", "--network", str(path), "--grid", "4", "3", "--out", str(tmp_path / "r.npz"), *flags]
+        one_line_error(capsys, args, message)
+    problem = write_problem(tmp_path / "p")
+    args = ["run", str(problem), "--out", str(tmp_path / "o"), "--batch-size", "1"]
+    one_line_error(capsys, args, "settings.batch_size = 1 is out of range")
+    assert not (tmp_path / "x.npz").exists()
