@@ -151,10 +151,10 @@ def test_missing_embedded_networks_are_a_clear_error(tmp_path, monkeypatch):
 
     from verigan.pipeline import embedded_problem
 
-    run_module = importlib.import_module("verigan.pipeline.run")  # the attribute `run` is the function
+    networks_module = importlib.import_module("verigan.pipeline.networks")  # where the networks are loaded
 
     (tmp_path / "verigan" / "data" / "models").mkdir(parents=True)  # an installation without the models
-    monkeypatch.setattr(run_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package))
+    monkeypatch.setattr(networks_module, "resources", types.SimpleNamespace(files=lambda package: tmp_path / package))
     with pytest.raises(InputError, match=r"generator_supervised.nnet: the shipped networks are missing") as e:
         run(embedded_problem(), tmp_path / "out")
     assert "examples/taxi.toml" in e.value.hint
@@ -243,3 +243,23 @@ def test_a_foreign_or_corrupt_chunk_is_named(tmp_path):
     (store.folder(summary["bounds"]["store_key"]) / "chunk-00001.npz").write_bytes(b"garbage")
     with pytest.raises(StoreError, match="chunk-00001.npz: unreadable store chunk"):
         run(problem, tmp_path / "out")
+
+
+def test_every_search_setting_of_the_problem_reaches_the_bounds(tmp_path):
+    """The `[settings]` search fields go to `control_bounds` whole (branching and alpha_steps included)."""
+    from verigan.optimize import Search
+
+    extra = dict(branching="widest", alpha_steps=0, splits_per_round=2, max_splits=6, chunk_size=5)
+    problem = load_problem(write_problem(tmp_path / "p", grid=(3, 4), **extra))
+    want = Search(tol=0.01, max_splits=6, branching="widest", alpha_steps=0, splits_per_round=2)
+    assert problem.settings.search == want and problem.to_dict()["settings"]["branching"] == "widest"
+    summary = run(problem, tmp_path / "out")
+    got = _bounds(tmp_path / "out")
+    net = load_networks(problem).control
+    lower, upper = cells(problem)
+    for a in range(0, 12, 5):
+        r = control_bounds(net, lower[a : a + 5], upper[a : a + 5], want)
+        np.testing.assert_array_equal(got["phi_min"][a : a + 5], r.phi_min)
+        np.testing.assert_array_equal(got["gap_max"][a : a + 5], r.gap_max)
+    default = run(load_problem(write_problem(tmp_path / "q", grid=(3, 4), max_splits=6, chunk_size=5)), tmp_path / "o2")
+    assert default["bounds"]["store_key"] != summary["bounds"]["store_key"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import math
 from pathlib import Path
 
 import click
@@ -121,9 +123,12 @@ def _parse_numbers(ctx, param, value):
 
 
 def load_network(path, nnet_normalization="apply", input_scale=None):
-    """Load a network by extension (.nnet, .onnx, .pt) with the CLI's conventions; warn on the Flux trap."""
-    from verigan.networks import nnet
+    """Load a network by extension (.nnet, .onnx, .pt) with the CLI's conventions, or the shipped one for
+    ``embedded:NAME`` (read with its own conventions); warn on the Flux trap."""
+    from verigan.networks import embedded, nnet
 
+    if embedded.is_embedded(path):
+        return embedded.load_embedded(path)
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".nnet":
@@ -149,6 +154,31 @@ def load_network(path, nnet_normalization="apply", input_scale=None):
     return net
 
 
+def control_network(net, coeffs, source):
+    """The network (z1, z2, p, θ) -> φ that the control bounds bound: a one-output network as it is, a
+    two-output one (p̂, θ̂) with the steering law ``coeffs`` folded in; one error line otherwise."""
+    import numpy as np
+
+    if net.n_inputs != 4:
+        raise InputError(f"{source}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
+    if net.n_outputs == 2:
+        return net.then_affine(np.array([list(coeffs)], dtype=np.float64))
+    if net.n_outputs != 1:
+        raise InputError(f"{source}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    return net
+
+
+def network_sha256(path) -> str:
+    """The sha256 of a network file, or of the shipped file behind ``embedded:NAME``."""
+    import hashlib
+
+    from verigan.networks import embedded
+
+    if embedded.is_embedded(path):
+        return embedded.embedded_sha256(path)
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def progress_bar():
     """The one progress display of the CLI (rich): description, bar, done/total, elapsed, remaining."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
@@ -161,3 +191,66 @@ def progress_bar():
         TimeRemainingColumn(),
         transient=False,
     )
+
+
+SEARCH_HELP = {
+    "tol": "Absolute gap (degrees) at which a bound's search stops.",
+    "max_splits": "Branch-and-bound bisections per bound.",
+    "branching": "Input to bisect: most relaxation error and smear together, most relaxation error, largest smear, "
+    "or widest.",
+    "alpha_steps": "Optimisation steps on the backward pass's lower slopes per sub-box (α-CROWN; 0: CROWN).",
+    "batch_size": "Sub-boxes per bound call.",
+    "max_active": "Bounds whose searches are in flight at once.",
+    "splits_per_round": "Sub-boxes each bound's search bisects per round (1: best-first).",
+}
+"""The command-line help of each `verigan.optimize.Search` field (``--tol`` for ``tol``)."""
+
+
+def search_options(defaults=None):
+    """One option per `verigan.optimize.Search` field (``--tol``, ``--max-splits``, ``--branching``, ...), handed
+    to the command whole: as ``search``, a `Search` over ``defaults`` (validated here: a bad value is one line
+    naming the option), or, without ``defaults``, as ``search_changes``, the fields given (for a command whose
+    defaults come from elsewhere, e.g. a problem file)."""
+    import dataclasses
+
+    from verigan.optimize.search import BRANCHING, Search
+
+    fields = dataclasses.fields(Search)
+
+    def decorate(command):
+        @functools.wraps(command)
+        def wrapper(*args, **kwargs):
+            given = {f.name: kwargs.pop(f.name) for f in fields}
+            if defaults is None:
+                kwargs["search_changes"] = {k: v for k, v in given.items() if v is not None}
+            else:
+                kwargs["search"] = make_search(defaults, given)
+            return command(*args, **kwargs)
+
+        for f in reversed(fields):
+            default = None if defaults is None else getattr(defaults, f.name)
+            kind = click.Choice(BRANCHING) if f.name == "branching" else (float if f.name == "tol" else int)
+            wrapper = click.option(
+                f"--{f.name.replace('_', '-')}",
+                type=kind,
+                default=default,
+                show_default=defaults is not None and default is not None,
+                help=SEARCH_HELP[f.name],
+            )(wrapper)
+        return wrapper
+
+    return decorate
+
+
+def make_search(base, changes: dict):
+    """``base`` (a `verigan.optimize.Search`) with ``changes`` by field name; a value out of range is one error
+    line naming its option (``--tol 0: must be positive and finite``)."""
+    from verigan.optimize.search import SearchError
+
+    try:
+        return base.replace(**changes)
+    except SearchError as e:
+        v = e.value
+        what = "must be finite" if isinstance(v, float) and not math.isfinite(v) else e.what
+        shown = f"{v:g}" if isinstance(v, float) else str(v)
+        raise InputError(f"--{e.field.replace('_', '-')} {shown}: {what}") from None

@@ -10,6 +10,7 @@ clamped overlaps); ``subcell`` and ``unrolled`` refine it with the network (`ver
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import sys
@@ -19,12 +20,25 @@ from pathlib import Path
 import click
 import numpy as np
 
-from verigan._errors import InputError, ProblemError
-from verigan.cli._options import load_network, network_conventions, require_finite, workers_option, write_npz
+from verigan._errors import InputError
+from verigan.cli._options import (
+    control_network,
+    load_network,
+    network_conventions,
+    network_sha256,
+    require_finite,
+    search_options,
+    workers_option,
+    write_npz,
+)
+from verigan.optimize.search import Search
+from verigan.pipeline.problem import PAPER_COEFFS, embedded_problem
 
-METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS (not imported: --help stays light)
+METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 
-PAPER_COEFFS = (-0.74, -0.44)
+
+TAXI = embedded_problem()
+"""The paper's taxi problem: the defaults of the options that describe one."""
 
 
 @click.command()
@@ -46,7 +60,7 @@ PAPER_COEFFS = (-0.74, -0.44)
     "--init-p",
     nargs=2,
     type=float,
-    default=(-10.0, 10.0),
+    default=(TAXI.initial_lower[0], TAXI.initial_upper[0]),
     show_default=True,
     metavar="LO HI",
     help="P2 initial region, crosstrack error p (m).",
@@ -55,12 +69,14 @@ PAPER_COEFFS = (-0.74, -0.44)
     "--init-theta",
     nargs=2,
     type=float,
-    default=(-10.0, 10.0),
+    default=(TAXI.initial_lower[1], TAXI.initial_upper[1]),
     show_default=True,
     metavar="LO HI",
     help="P2 initial region, heading error θ (degrees).",
 )
-@click.option("--max-steps", type=click.IntRange(min=0), default=50, show_default=True, help="P2 steps (1 s each).")
+@click.option(
+    "--max-steps", type=click.IntRange(min=0), default=TAXI.max_steps, show_default=True, help="P2 steps (1 s each)."
+)
 @click.option(
     "--grid-exit",
     type=click.Choice(["clamp", "fail"]),
@@ -97,24 +113,11 @@ PAPER_COEFFS = (-0.74, -0.44)
 @click.option(
     "--latent-bound",
     type=click.FloatRange(min=0.0),
-    default=0.8,
+    default=TAXI.latent_bound,
     show_default=True,
     help="With --network: latent box [-B, B]² (as `verigan bounds`).",
 )
-@click.option(
-    "--tol",
-    type=click.FloatRange(min=0.0),
-    default=1e-4,
-    show_default=True,
-    help="With --network: stop a bound's search at this gap (degrees).",
-)
-@click.option(
-    "--max-splits",
-    type=click.IntRange(min=0),
-    default=1000,
-    show_default=True,
-    help="With --network: branch-and-bound splits per bound.",
-)
+@search_options(Search())
 @click.option(
     "--refine-cells",
     "max_cells",
@@ -176,8 +179,22 @@ PAPER_COEFFS = (-0.74, -0.44)
     metavar="N_P N_THETA",
     help="With --network and no --bounds: the grid (as `verigan bounds`).",
 )
-@click.option("--p-range", nargs=2, type=float, default=(-11.0, 11.0), show_default=True, metavar="LO HI")
-@click.option("--theta-range", nargs=2, type=float, default=(-30.0, 30.0), show_default=True, metavar="LO HI")
+@click.option(
+    "--p-range",
+    nargs=2,
+    type=float,
+    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
+    show_default=True,
+    metavar="LO HI",
+)
+@click.option(
+    "--theta-range",
+    nargs=2,
+    type=float,
+    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
+    show_default=True,
+    metavar="LO HI",
+)
 @workers_option("Processes for the network's bounds.")
 @click.option(
     "--store",
@@ -200,8 +217,7 @@ def cli(
     network_path,
     coeffs,
     latent_bound,
-    tol,
-    max_splits,
+    search,
     max_cells,
     method,
     steps_per_edge,
@@ -256,13 +272,13 @@ def cli(
         raise InputError("--refine needs --network (the full network whose control bounds are refined)")
     if np.isnan([*init_p, *init_theta]).any():
         raise InputError("--init-p and --init-theta must be numbers, not NaN")
-    require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound, tol=tol)
-    if (refine or network_path is not None) and not (latent_bound > 0 and tol > 0):
-        raise InputError(f"--network needs --latent-bound > 0 and --tol > 0, got {latent_bound} and {tol}")
+    require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound)
+    if (refine or network_path is not None) and not latent_bound > 0:
+        raise InputError(f"--network needs --latent-bound > 0, got {latent_bound}")
     bounds_fn = None
     if network_path is not None and (method != "paper" or bounds_path is None):
         bounds_fn = _stored_bounds(
-            network_path, nnet_normalization, input_scale, coeffs, latent_bound, tol, max_splits, workers,
+            network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,
             store_dir or out.with_name(f"{out.stem}_store"),
         )  # fmt: skip
     try:
@@ -274,7 +290,7 @@ def cli(
 
 def _reach(a: dict) -> None:
     """The body of `cli` (its arguments by name), so that the worker pool is always closed."""
-    from verigan.reach import p1, p2, successors
+    from verigan.reach import analysis, p2
     from verigan.reach.cells import load_bounds
 
     bounds_path, network_path, bounds_fn, method, out = (
@@ -297,36 +313,15 @@ def _reach(a: dict) -> None:
             f"(p ∈ [{p_lo:g}, {p_hi:g}] m, θ ∈ [{t_lo:g}, {t_hi:g}]°)"
         )
     start = time.perf_counter()
-    try:
-        graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
-    except ProblemError as e:
-        raise ProblemError(f"{bounds_path or network_path}: {e}", hint=e.hint) from None
-    r1 = p1.solve(graph, part.off_runway())
-    t_p1 = time.perf_counter() - start
-    start = time.perf_counter()
-    init = p2.initial_set(part, [init_p[0], init_theta[0]], [init_p[1], init_theta[1]], grid_exit=grid_exit)
-    r2 = p2.solve(graph, init, max_steps=max_steps)
-    t_p2 = time.perf_counter() - start
-
-    results = dict(
-        safe=r1.safe.reshape(grid.shape),
-        failing=r1.failing.reshape(grid.shape),
-        off_runway=r1.off_runway.reshape(grid.shape),
-        reach=r2.reach.reshape((-1,) + grid.shape),
-        converged_step=np.int64(r2.converged_step),
-        left_grid=r2.left_grid,
-        reached_unknown=r2.reached_unknown,
-        p_edges=grid.p_edges,
-        theta_edges=grid.theta_edges,
-        init_p=np.array(init_p),
-        init_theta=np.array(init_theta),
-        max_steps=np.int64(max_steps),
-        grid_exit=np.str_(grid_exit),
-        margin=np.float64(margin),
-        method=np.str_("paper"),
-        steps_per_edge=np.int64(1),
-        times=np.arange(r2.reach.shape[0], dtype=np.int64),
+    graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
+    initial_lower, initial_upper = (init_p[0], init_theta[0]), (init_p[1], init_theta[1])
+    reached = analysis.solve(
+        graph, part, part.off_runway(), initial_lower, initial_upper, max_steps=max_steps, unusable=unusable
     )
+    r1, r2 = reached.p1, reached.p2
+    init = p2.initial_set(part, initial_lower, initial_upper, grid_exit=grid_exit)
+    seconds = time.perf_counter() - start
+    results = analysis.reach_arrays(reached, grid, initial_lower, initial_upper, max_steps=max_steps, margin=margin)
     if bounds_path is not None:
         results["bounds_file"] = np.str_(str(bounds_path))
         results["bounds_sha256"] = np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest())
@@ -334,22 +329,27 @@ def _reach(a: dict) -> None:
         results.update(phi_min=table.phi_min.reshape(grid.shape), phi_max=table.phi_max.reshape(grid.shape))
     if network_path is not None:
         results["network_file"] = np.str_(str(network_path))
-        results["network_sha256"] = np.str_(hashlib.sha256(network_path.read_bytes()).hexdigest())
+        results["network_sha256"] = np.str_(network_sha256(network_path))
     on = ~r1.off_runway
     source = bounds_path if bounds_path is not None else f"{network_path} (computed)"
     click.echo(f"bounds      {source}  grid {grid.shape[0]} x {grid.shape[1]}  ({graph.n_edges} edges)")
     click.echo(
         f"P1          {int(r1.safe.sum())} of {int(on.sum())} on-runway cells certified safe "
-        f"({100 * r1.safe[on].mean():.1f}%)  [{t_p1:.2f} s]"
+        f"({100 * r1.safe[on].mean():.1f}%)  [P1 and P2: {seconds:.2f} s]"
     )
     if r2.converged_step >= 0:
         t = r2.converged_step
-        click.echo(f"P2          converged at step {t} ({int(r2.reach[t].sum())} cells)  [{t_p2:.2f} s]")
+        click.echo(f"P2          converged at step {t} ({int(r2.reach[t].sum())} cells)")
     else:
-        click.echo(f"P2          not converged within {max_steps} steps  [{t_p2:.2f} s]")
-    n_unknown = int(graph.unknown.sum())
-    if n_unknown:
-        click.echo(f"note: {n_unknown} cells have no control bounds (NaN): P1 counts them as failing")
+        click.echo(f"P2          not converged within {max_steps} steps")
+    n_missing = int((graph.unknown & ~unusable).sum())
+    if n_missing:
+        click.echo(f"note: {n_missing} cells have no control bounds (NaN): P1 counts them as failing")
+    if unusable.any():
+        click.echo(
+            f"note: {int(unusable.sum())} cells have bounds the corner rule cannot use (|φ| ≥ 90°, or headings "
+            "turning past |θ| = 90° within a step): unknown, so P1 counts them as failing"
+        )
     if r2.left_grid.any():
         click.echo(
             f"note: from step {int(np.argmax(r2.left_grid))} successor boxes reach past the grid "
@@ -362,8 +362,8 @@ def _reach(a: dict) -> None:
     if method != "paper":
         results.update(_multistep(a, table, init, results))
 
-    refine, coeffs, latent_bound, tol, max_splits, max_cells = (
-        a["refine"], a["coeffs"], a["latent_bound"], a["tol"], a["max_splits"], a["max_cells"]
+    refine, coeffs, latent_bound, search, max_cells = (
+        a["refine"], a["coeffs"], a["latent_bound"], a["search"], a["max_cells"]
     )  # fmt: skip
     nnet_normalization, input_scale = a["nnet_normalization"], a["input_scale"]
     if refine:
@@ -375,8 +375,7 @@ def _reach(a: dict) -> None:
                 network_path,
                 coeffs,
                 latent_bound,
-                tol,
-                max_splits,
+                search,
                 max_cells,
                 grid_exit,
                 margin,
@@ -391,27 +390,19 @@ def _reach(a: dict) -> None:
         _figures(out, results)
 
 
-def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent_bound, tol, max_splits, workers,
-                   store_dir):  # fmt: skip
+def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers, store_dir):
     """The network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
 
-    net = load_network(network_path, nnet_normalization, input_scale)
-    if net.n_inputs != 4:
-        raise InputError(f"{network_path}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        net = net.then_affine(np.array([coeffs]))
-    elif net.n_outputs != 1:
-        raise InputError(f"{network_path}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
     identity = {
-        "network_sha256": hashlib.sha256(network_path.read_bytes()).hexdigest(),
+        "network_sha256": network_sha256(network_path),
         "nnet_normalization": nnet_normalization,
         "input_scale": list(input_scale) if input_scale else None,
         "coeffs": list(coeffs) if net.n_outputs == 1 else None,
     }
-    engine = {"latent_bound": latent_bound, "tol": tol, "max_splits": max_splits}
-    return StoredBounds(net, identity, engine, Store(store_dir), workers=workers)
+    return StoredBounds(net, identity, search, latent_bound, Store(store_dir), workers=workers)
 
 
 def _table_from_network(bounds_fn, grid_shape, p_range, theta_range):
@@ -454,11 +445,9 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
     on = ~paper["off_runway"].ravel()
     paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
     start = time.perf_counter()
-    bounds_fn.engine = dict(
-        bounds_fn.engine,
-        tol=a["tol"] if a["sub_tol"] is None else a["sub_tol"],
-        max_splits=a["max_splits"] if a["sub_max_splits"] is None else a["sub_max_splits"],
-    )
+    table_search = bounds_fn.search
+    sub = {"tol": a["sub_tol"], "max_splits": a["sub_max_splits"]}
+    bounds_fn.search = table_search.replace(**{k: v for k, v in sub.items() if v is not None})
 
     def progress(d):
         click.echo(
@@ -467,8 +456,10 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
             err=True,
         )
 
+    from verigan.reach.analysis import usable
+
     out = multistep.refine_edges(
-        table, bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
+        usable(table)[0], bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
         grid_exit=a["grid_exit"], margin=a["margin"], batch=a["batch"], budget=a["budget"], progress=progress,
     )  # fmt: skip
     seconds = time.perf_counter() - start
@@ -516,7 +507,12 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
         budget=np.float64(np.nan if a["budget"] is None else a["budget"]),
         max_level=np.int64(a["max_level"]),
         engine=np.str_(
-            json.dumps({"table": {"tol": a["tol"], "max_splits": a["max_splits"]}, "sub": bounds_fn.engine})
+            json.dumps(
+                {
+                    "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
+                    "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
+                }
+            )
         ),
     )
 
@@ -557,8 +553,7 @@ def _refine(
     network_path,
     coeffs,
     latent_bound,
-    tol,
-    max_splits,
+    search,
     max_cells,
     grid_exit,
     margin,
@@ -566,15 +561,9 @@ def _refine(
     input_scale,
 ) -> dict:
     """``--refine N``: N rounds of `verigan.reach.refine.refine_round`, P1 after each; timings and shares."""
-    from verigan.reach import p1, refine, successors
+    from verigan.reach import analysis, p1, refine
 
-    net = load_network(network_path, nnet_normalization, input_scale)
-    if net.n_inputs != 4:
-        raise InputError(f"{network_path}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        net = net.then_affine(np.array([coeffs]))
-    elif net.n_outputs != 1:
-        raise InputError(f"{network_path}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
+    net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
     safe = r1.safe
     shares = [refine.safe_area_share(table.partition, safe)]
     seconds, verified, cells = [], [], [table.partition.n_cells]
@@ -587,9 +576,8 @@ def _refine(
                 safe,
                 net,
                 which=which,
+                search=search,
                 latent_bound=latent_bound,
-                tol=tol,
-                max_splits=max_splits,
                 progress=lambda cells, _bounds: bar.update(len(cells)),
             )
         elapsed = time.perf_counter() - start
@@ -597,7 +585,7 @@ def _refine(
             click.echo(f"refine {k}    nothing left to refine")
             break
         table = step.table
-        graph = successors.from_table(table, grid_exit=grid_exit, margin=margin)
+        graph, _ = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
         safe = p1.solve(graph, table.partition.off_runway()).safe
         shares.append(refine.safe_area_share(table.partition, safe))
         seconds.append(elapsed)
@@ -624,5 +612,5 @@ def _refine(
         refine_verified=np.array(verified, dtype=np.int64),
         refine_cells=np.array(cells, dtype=np.int64),
         refine_network=np.str_(str(network_path)),
-        refine_settings=np.array([latent_bound, tol, max_splits]),
+        refine_settings=np.array([latent_bound, search.tol, search.max_splits]),
     )
