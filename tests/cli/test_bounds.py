@@ -65,6 +65,33 @@ def test_rerun_resumes_and_other_settings_are_refused(tmp_path, rng, capsys):
     assert "different settings" in capsys.readouterr().err
 
 
+def test_a_rerun_with_other_coefficients_or_a_file_from_an_older_hash_is_refused(tmp_path, rng, capsys):
+    """The settings hash names the control network's weights: other --coeffs are other settings, and a file
+    whose hash was made the old way (bounds version 7) is one line saying so, never silently resumed."""
+    import json
+
+    def refused(argv, fragment):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and err.startswith("verigan: error: ") and fragment in err.splitlines()[0], err
+
+    path = _net(tmp_path, rng)
+    out = tmp_path / "b.npz"
+    same = ("--max-splits", "40", "--workers", "1")
+    assert _run(path, out, "--cells", "0:1,0:1") == 0
+    capsys.readouterr()
+    assert _run(path, out, "--cells", "0:1,0:2") == 0
+    assert "1 already in" in capsys.readouterr().err
+    refused(bounds_args(path, out, (4, 3), *same, "--coeffs", "-0.5", "-0.9"), "different settings")
+    with np.load(out) as d:
+        arrays = dict(d)
+    settings = json.loads(str(arrays["settings"]))
+    arrays["settings"] = np.array(json.dumps({**settings, "bounds_version": 7}))
+    arrays["settings_hash"] = np.array("0" * 64)
+    np.savez(out, **arrays)
+    refused(bounds_args(path, out, (4, 3), *same), "older verigan (bounds version 7)")
+
+
 def test_bad_input_is_one_line(tmp_path, rng, capsys):
     path = _net(tmp_path, rng, outputs=3)
     assert _run(path, tmp_path / "b.npz") == 2

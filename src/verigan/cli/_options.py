@@ -157,12 +157,12 @@ def load_network(path, nnet_normalization="apply", input_scale=None):
 def control_network(net, coeffs, source):
     """The network (z1, z2, p, θ) -> φ that the control bounds bound: a one-output network as it is, a
     two-output one (p̂, θ̂) with the steering law ``coeffs`` folded in; one error line otherwise."""
-    import numpy as np
+    from verigan.pipeline.networks import fold_control_law
 
     if net.n_inputs != 4:
         raise InputError(f"{source}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
     if net.n_outputs == 2:
-        return net.then_affine(np.array([list(coeffs)], dtype=np.float64))
+        return fold_control_law(net, coeffs)
     if net.n_outputs != 1:
         raise InputError(f"{source}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
     return net

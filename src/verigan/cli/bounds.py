@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from pathlib import Path
 
 import click
 import numpy as np
 
-from verigan._errors import InputError, StoreError
+from verigan._errors import InputError
 from verigan.cli._options import (
     control_network,
     load_network,
@@ -22,6 +20,7 @@ from verigan.cli._options import (
     workers_option,
 )
 from verigan.optimize.search import Search
+from verigan.pipeline.bounds_stage import fill_bounds_file
 from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, embedded_problem
 
 BOUNDS_VERSION = 7
@@ -46,54 +45,6 @@ def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]
     except ValueError:
         raise InputError(f"--cells {spec!r}: expected P0:P1,T0:T1 (cell index ranges)") from None
     return out[0], out[1]
-
-
-def _write_atomic(path: Path, arrays: dict) -> None:
-    from verigan.pipeline.store import write_npz_atomic
-
-    write_npz_atomic(path, arrays)
-
-
-def _resume(out: Path, settings_hash: str, shape) -> dict | None:
-    from verigan.reach.cells import load_bounds
-
-    if not out.exists():
-        return None
-    previous = load_bounds(out)
-    stored = previous.settings.get("settings_hash")
-    if stored is None or str(stored) != settings_hash:
-        raise StoreError(
-            f"{out}: exists with different settings (network, grid, tolerance or conventions)",
-            hint="give another --out, or delete the file to start over",
-        )
-    t = previous.table
-    return {
-        "phi_min": t.phi_min.reshape(shape),
-        "phi_max": t.phi_max.reshape(shape),
-        "gap_min": t.gap_min.reshape(shape),
-        "gap_max": t.gap_max.reshape(shape),
-        "converged": t.converged.reshape(shape),
-        "n_splits_min": np.asarray(previous.settings.get("n_splits_min", np.zeros(shape))).reshape(shape),
-        "n_splits_max": np.asarray(previous.settings.get("n_splits_max", np.zeros(shape))).reshape(shape),
-    }
-
-
-def _chunk_job(args):
-    network, lower, upper, search, latent_bound = args
-    from verigan.optimize import control_bounds
-
-    return control_bounds(network, lower, upper, search, latent_bound=latent_bound, chunk=len(lower))
-
-
-def _on_ray(net, lo, hi, search, latent_bound, chunk, address, progress) -> None:
-    """`control_bounds` of consecutive chunks of ``chunk`` cells as Ray tasks: the chunks `control_bounds` takes
-    in one process, each an independent search, so the results are identical."""
-    from verigan._parallel import on_ray, spans
-
-    chunks = [np.arange(len(lo))[sl] for sl in spans(len(lo), chunk)]
-    jobs = [(net, lo[sp], hi[sp], search, latent_bound) for sp in chunks]
-    for k, part in on_ray(_chunk_job, jobs, address):
-        progress(chunks[k], part)
 
 
 def _check_options(*, out: Path, **values) -> None:
@@ -215,9 +166,6 @@ def cli(
         --nnet-normalization ignore --input-scale 1 1 6.366468343804353 17.248858791583547
         --latent-bound 0.8 --grid 128 128 --out bounds.npz
     """
-    from verigan.optimize import control_bounds
-    from verigan.reach.cells import Grid, bounds_arrays
-
     _check_options(
         latent_bound=latent_bound, p_range=p_range, theta_range=theta_range, grid=grid, coeffs=coeffs,
         image_scale=image_scale, image_shift=image_shift, out=out,
@@ -245,90 +193,48 @@ def cli(
     else:
         net = load_network(network, nnet_normalization, input_scale)
         sources = {"network": str(network), "network_sha256": network_sha256(network)}
+    n_outputs = net.n_outputs
     net = control_network(net, coeffs, network or f"{generator} ∘ {controller}")
     n_p, n_t = grid
-    p_edges = np.linspace(p_range[0], p_range[1], n_p + 1)
-    t_edges = np.linspace(theta_range[0], theta_range[1], n_t + 1)
+    edges = (np.linspace(p_range[0], p_range[1], n_p + 1), np.linspace(theta_range[0], theta_range[1], n_t + 1))
     settings = {
         **sources,
         "nnet_normalization": nnet_normalization,
         "input_scale": list(input_scale) if input_scale else None,
-        "coeffs": list(coeffs) if net.n_outputs == 1 else None,
+        "coeffs": list(coeffs) if n_outputs == 2 else None,
         "image_scale": image_scale if generator else None,
         "image_shift": image_shift if generator else None,
         "latent_bound": latent_bound,
         "grid": [n_p, n_t],
         "p_range": list(p_range),
         "theta_range": list(theta_range),
-        **{k: v for k, v in search.key_fields().items() if k != "batch_size"},
-        "splits_per_round": search.splits_per_round,
-        "bounds_version": BOUNDS_VERSION,
+        **search.key_fields(),
     }
-    settings_hash = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
-    shape = (n_p, n_t)
-    state = _resume(out, settings_hash, shape) or {
-        "phi_min": np.full(shape, np.nan),
-        "phi_max": np.full(shape, np.nan),
-        "gap_min": np.full(shape, np.nan),
-        "gap_max": np.full(shape, np.nan),
-        "converged": np.zeros(shape, dtype=bool),
-        "n_splits_min": np.zeros(shape),
-        "n_splits_max": np.zeros(shape),
-    }
-    sp, st = parse_cells(cells, n_p, n_t)
-    wanted = np.zeros(shape, dtype=bool)
-    wanted[sp, st] = True
-    todo = np.argwhere(wanted & ~np.isfinite(state["phi_min"]))
-    if chunk is None:  # from the selection, not the cells left: a resumed run keeps the chunk size
-        chunk = max(1, min(256, -(-int(wanted.sum()) // 8)))
-    skipped = int(wanted.sum()) - len(todo)
 
-    grid_ = Grid(p_edges, t_edges)
+    selection = parse_cells(cells, n_p, n_t)
+    counts = [0]
+    start = time.monotonic()
+    with progress_bar() as bar:
+        task = bar.add_task("cells", total=None)
 
-    def save():
-        settings_json = json.dumps(settings, sort_keys=True)
-        _write_atomic(out, bounds_arrays(grid_, state, settings=settings_json, settings_hash=settings_hash))
+        def on_start(todo, skipped):
+            click.echo(
+                f"verigan bounds: {todo} cells to compute ({skipped} already in {out}), "
+                f"tol {search.tol:g}, max {search.max_splits} splits per bound",
+                err=True,
+            )
+            counts[0] = todo
+            bar.update(task, total=todo)
 
-    save()
-    click.echo(
-        f"verigan bounds: {len(todo)} cells to compute ({skipped} already in {out}), "
-        f"tol {search.tol:g}, max {search.max_splits} splits per bound",
-        err=True,
-    )
-    if len(todo):
-        lo = np.stack([p_edges[todo[:, 0]], t_edges[todo[:, 1]]], axis=1)
-        hi = np.stack([p_edges[todo[:, 0] + 1], t_edges[todo[:, 1] + 1]], axis=1)
-        last_save = [time.monotonic()]
-        start = time.monotonic()
-        with progress_bar() as bar:
-            task = bar.add_task("cells", total=len(todo))
-
-            def progress(which, part):
-                ip, it = todo[which, 0], todo[which, 1]
-                state["phi_min"][ip, it] = part.phi_min
-                state["phi_max"][ip, it] = part.phi_max
-                state["gap_min"][ip, it] = part.gap_min
-                state["gap_max"][ip, it] = part.gap_max
-                state["converged"][ip, it] = part.converged
-                state["n_splits_min"][ip, it] = part.n_splits[:, 0]
-                state["n_splits_max"][ip, it] = part.n_splits[:, 1]
-                bar.advance(task, len(which))
-                if time.monotonic() - last_save[0] > 2.0:
-                    save()
-                    last_save[0] = time.monotonic()
-
-            try:
-                if ray_address is None:
-                    control_bounds(
-                        net, lo, hi, search, latent_bound=latent_bound, progress=progress, workers=workers,
-                        chunk=chunk,
-                    )  # fmt: skip
-                else:
-                    _on_ray(net, lo, hi, search, latent_bound, chunk, ray_address, progress)
-            finally:
-                save()  # an interrupted run keeps every cell finished so far
+        state = fill_bounds_file(
+            out, net, edges, search, latent_bound, selection=selection, settings=settings, chunk=chunk,
+            workers=workers, ray_address=ray_address, on_start=on_start, progress=lambda n: bar.advance(task, n),
+        )  # fmt: skip
+    if counts[0]:
         elapsed = time.monotonic() - start
-        click.echo(f"computed {len(todo)} cells in {elapsed:.1f} s ({len(todo) / elapsed:.2f} cells/s)", err=True)
+        click.echo(f"computed {counts[0]} cells in {elapsed:.1f} s ({counts[0] / elapsed:.2f} cells/s)", err=True)
+    wanted = np.zeros((n_p, n_t), dtype=bool)
+    wanted[selection] = True
     done = wanted & np.isfinite(state["phi_min"])
     conv = state["converged"][done]
     gaps = np.concatenate([state["gap_min"][done], state["gap_max"][done]])

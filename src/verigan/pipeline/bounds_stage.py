@@ -29,9 +29,6 @@ def cells(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 def bounds_key(problem: Problem, control: Network) -> str:
     """The store key of the control bounds: network weights, grid, latent box and B&B settings."""
     s = problem.settings
-    weights = [a for layer in zip(control.weights, control.biases, strict=True) for a in layer]
-    transforms = [np.asarray(x, dtype=np.float64) for x in (control.input_offset, control.input_scale) if x is not None]
-    domain = [] if control.domain is None else [np.asarray(d, dtype=np.float64) for d in control.domain]
     settings = {
         "stage": "bounds",
         "version": STORE_VERSION,
@@ -40,7 +37,7 @@ def bounds_key(problem: Problem, control: Network) -> str:
         **s.search.key_fields(),
         "chunk_size": s.chunk_size,
     }
-    return key_of(settings, *weights, *transforms, *domain)
+    return key_of(settings, *_network_arrays(control))
 
 
 def chunk_bounds(control: Network, lower, upper, settings: Settings, latent_bound: float, progress=None) -> dict:
@@ -171,3 +168,174 @@ def save_bounds(path, problem: Problem, arrays: dict, key: str) -> None:
     cells = {**a, "n_splits_min": a["n_splits"][:, 0], "n_splits_max": a["n_splits"][:, 1]}
     settings = json.dumps(problem.to_dict(), sort_keys=True)
     write_npz_atomic(path, bounds_arrays(Grid(*problem.edges()), cells, settings=settings, settings_hash=key))
+
+
+BOUNDS_FILE_VERSION = 8
+"""Version of a bounds file's settings hash (`file_key`); 8: the hash names the control network's weights,
+so every option that changes them (coefficients, image scale and shift, conventions) changes it."""
+
+
+def _network_arrays(control: Network) -> list[np.ndarray]:
+    weights = [a for layer in zip(control.weights, control.biases, strict=True) for a in layer]
+    transforms = [np.asarray(x, dtype=np.float64) for x in (control.input_offset, control.input_scale) if x is not None]
+    domain = [] if control.domain is None else [np.asarray(d, dtype=np.float64) for d in control.domain]
+    return [*weights, *transforms, *domain]
+
+
+def file_key(edges, latent_bound: float, search, control: Network) -> str:
+    """The settings hash of a bounds file: what its cells depend on (the control network's weights, the grid,
+    the latent box, the search); not the chunking or the processes, which never change a result."""
+    settings = {
+        "stage": "bounds-file",
+        "version": BOUNDS_FILE_VERSION,
+        "edges": [np.asarray(e).tolist() for e in edges],
+        "latent_bound": latent_bound,
+        **{k: v for k, v in search.key_fields().items() if k != "batch_size"},
+        "splits_per_round": search.splits_per_round,
+    }
+    return key_of(settings, *_network_arrays(control))
+
+
+_FILE_CELLS = ("phi_min", "phi_max", "gap_min", "gap_max", "converged", "n_splits_min", "n_splits_max")
+
+
+def _resume_file(path, key: str, shape) -> dict[str, np.ndarray] | None:
+    """The cells of an existing bounds file with this settings hash (NaN where not computed yet)."""
+    from pathlib import Path
+
+    from verigan.reach.cells import load_bounds
+
+    path = Path(path)
+    if not path.exists():
+        return None
+    previous = load_bounds(path)
+    stored = previous.settings.get("settings_hash")
+    if stored is None or str(stored) != key:
+        try:
+            version = json.loads(str(previous.settings.get("settings", "{}"))).get("bounds_version")
+        except (ValueError, AttributeError):
+            version = None
+        older = isinstance(version, int) and version < BOUNDS_FILE_VERSION
+        raise StoreError(
+            f"{path}: exists with different settings (network, grid, tolerance or conventions)"
+            + (f"; written by an older verigan (bounds version {version})" if older else ""),
+            hint="give another --out, or delete the file to start over",
+        )
+    t = previous.table
+    zeros = np.zeros(shape)
+    return {
+        "phi_min": t.phi_min.reshape(shape),
+        "phi_max": t.phi_max.reshape(shape),
+        "gap_min": t.gap_min.reshape(shape),
+        "gap_max": t.gap_max.reshape(shape),
+        "converged": t.converged.reshape(shape),
+        "n_splits_min": np.asarray(previous.settings.get("n_splits_min", zeros)).reshape(shape),
+        "n_splits_max": np.asarray(previous.settings.get("n_splits_max", zeros)).reshape(shape),
+    }
+
+
+def _cells_job(args):
+    control, lower, upper, search, latent_bound = args
+    from verigan.optimize import control_bounds
+
+    return control_bounds(control, lower, upper, search, latent_bound=latent_bound, chunk=len(lower))
+
+
+def bound_cells(control, lower, upper, search, latent_bound, *, chunk, workers=1, ray_address=None, progress=None):
+    """`control_bounds` of cells in consecutive chunks of ``chunk``, in ``workers`` processes or as Ray tasks:
+    each chunk an independent search, so the results are those of one process; ``progress(which, part)``."""
+    from verigan.optimize import control_bounds
+
+    if ray_address is None:
+        control_bounds(
+            control, lower, upper, search, latent_bound=latent_bound, progress=progress, workers=workers, chunk=chunk
+        )
+        return
+    parts = [np.arange(len(lower))[sl] for sl in chunk_spans(len(lower), chunk)]
+    jobs = [(control, lower[sp], upper[sp], search, latent_bound) for sp in parts]
+    for k, part in on_ray(_cells_job, jobs, ray_address):
+        if progress is not None:
+            progress(parts[k], part)
+
+
+def fill_bounds_file(
+    path,
+    control: Network,
+    edges: tuple[np.ndarray, np.ndarray],
+    search,
+    latent_bound: float,
+    *,
+    selection: tuple[slice, slice],
+    settings: dict,
+    chunk: int | None = None,
+    workers: int = 1,
+    ray_address: str | None = None,
+    on_start=None,
+    progress=None,
+) -> dict[str, np.ndarray]:
+    """Control bounds of the ``selection`` of the grid's cells into the bounds file ``path`` (``verigan bounds``).
+
+    Cells already in the file (same `file_key`) are kept; finished cells are written as they complete (every
+    2 s, atomically, and when interrupted), so a killed run loses no finished work.
+
+    Arguments:
+        settings: provenance written with the file (JSON); its hash is `file_key`.
+        chunk: cells per search (default: an eighth of the selection, at most 256; results never depend on it).
+        on_start: called with (cells to compute, cells already in the file); progress: called with cells done.
+
+    Returns:
+        The file's cell arrays, (n_p, n_θ) each.
+    """
+    import time
+
+    from verigan.reach.cells import Grid, bounds_arrays
+
+    grid = Grid(*edges)
+    shape = grid.shape
+    key = file_key(edges, latent_bound, search, control)
+    state = _resume_file(path, key, shape) or {
+        **{k: np.full(shape, np.nan) for k in _FILE_CELLS[:4]},
+        "converged": np.zeros(shape, dtype=bool),
+        "n_splits_min": np.zeros(shape),
+        "n_splits_max": np.zeros(shape),
+    }
+    wanted = np.zeros(shape, dtype=bool)
+    wanted[selection] = True
+    todo = np.argwhere(wanted & ~np.isfinite(state["phi_min"]))
+    if chunk is None:  # from the selection, not the cells left: a resumed run keeps the chunk size
+        chunk = max(1, min(256, -(-int(wanted.sum()) // 8)))
+    text = json.dumps({**settings, "bounds_version": BOUNDS_FILE_VERSION}, sort_keys=True)
+
+    def save():
+        write_npz_atomic(path, bounds_arrays(grid, state, settings=text, settings_hash=key))
+
+    save()
+    if on_start is not None:
+        on_start(len(todo), int(wanted.sum()) - len(todo))
+    if not len(todo):
+        return state
+    p_edges, t_edges = edges
+    lo = np.stack([p_edges[todo[:, 0]], t_edges[todo[:, 1]]], axis=1)
+    hi = np.stack([p_edges[todo[:, 0] + 1], t_edges[todo[:, 1] + 1]], axis=1)
+    last_save = [time.monotonic()]
+
+    def finished(which, part):
+        ip, it = todo[which, 0], todo[which, 1]
+        for k in _FILE_CELLS[:5]:
+            state[k][ip, it] = getattr(part, k)
+        state["n_splits_min"][ip, it] = part.n_splits[:, 0]
+        state["n_splits_max"][ip, it] = part.n_splits[:, 1]
+        if progress is not None:
+            progress(len(which))
+        if time.monotonic() - last_save[0] > 2.0:
+            save()
+            last_save[0] = time.monotonic()
+
+    try:
+        bound_cells(
+            control, lo, hi, search, latent_bound, chunk=chunk, workers=workers, ray_address=ray_address,
+            progress=finished,
+        )  # fmt: skip
+    finally:
+        save()  # an interrupted run keeps every cell finished so far
+    return state

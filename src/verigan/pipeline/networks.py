@@ -72,6 +72,12 @@ def _load(source, problem: Problem, key: str) -> tuple[Network, dict]:
     return net, {"file": str(path), "sha256": _sha256(path)}
 
 
+def fold_control_law(net: Network, coeffs) -> Network:
+    """The control network (z1, z2, s1, s2) -> φ: the control law φ = coeffs · outputs folded into the last
+    layer of ``net``. The one place the law is composed (`load_networks`, ``verigan bounds`` and ``reach``)."""
+    return net.then_affine(np.asarray(coeffs, dtype=np.float64)[None, :])
+
+
 def load_networks(problem: Problem) -> Networks:
     """Load and chain the problem's networks, checking that their dimensions fit.
 
@@ -114,7 +120,7 @@ def load_networks(problem: Problem) -> Networks:
             f"({', '.join(problem.state_names)})"
         )
     if outputs.n_outputs == coeffs.size:
-        control = full.then_affine(coeffs[None, :])
+        control = fold_control_law(full, coeffs)
     elif outputs.n_outputs == 1 and problem.network is not None and problem.coeffs == ():
         control = full
     else:
