@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from verigan.cli._options import (
 )
 from verigan.optimize.search import Search
 from verigan.pipeline.bounds_stage import fill_bounds_file
-from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, embedded_problem
+from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, NetworkSource, Problem, embedded_problem
 
 BOUNDS_VERSION = 7
 
@@ -71,6 +72,31 @@ def _check_options(*, out: Path, **values) -> None:
 
 def _show(value) -> str:
     return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in np.atleast_1d(value))
+
+
+def _problem(network, generator, controller, normalization, input_scale, coeffs, image_scale, image_shift,
+             latent_bound, grid, p_range, theta_range, search) -> Problem:  # fmt: skip
+    """The problem the flags describe: the taxi problem with these networks, grid, latent box and search."""
+
+    def source(path):
+        return None if path is None else NetworkSource(str(path), normalization, input_scale and tuple(input_scale))
+
+    return dataclasses.replace(
+        TAXI,
+        source="verigan bounds",
+        name="verigan bounds",
+        network=source(network),
+        generator=source(generator),
+        controller=None if controller is None else NetworkSource(str(controller), normalization),
+        image_scale=image_scale,
+        image_shift=image_shift,
+        coeffs=tuple(coeffs),
+        latent_bound=latent_bound,
+        state_lower=(p_range[0], theta_range[0]),
+        state_upper=(p_range[1], theta_range[1]),
+        grid=tuple(grid),
+        settings=dataclasses.replace(TAXI.settings, search=search),
+    )
 
 
 TAXI = embedded_problem()
@@ -196,7 +222,8 @@ def cli(
     n_outputs = net.n_outputs
     net = control_network(net, coeffs, network or f"{generator} ∘ {controller}")
     n_p, n_t = grid
-    edges = (np.linspace(p_range[0], p_range[1], n_p + 1), np.linspace(theta_range[0], theta_range[1], n_t + 1))
+    problem = _problem(network, generator, controller, nnet_normalization, input_scale, coeffs, image_scale,
+                       image_shift, latent_bound, grid, p_range, theta_range, search)  # fmt: skip
     settings = {
         **sources,
         "nnet_normalization": nnet_normalization,
@@ -227,7 +254,7 @@ def cli(
             bar.update(task, total=todo)
 
         state = fill_bounds_file(
-            out, net, edges, search, latent_bound, selection=selection, settings=settings, chunk=chunk,
+            out, problem, net, selection=selection, settings=settings, chunk=chunk,
             workers=workers, ray_address=ray_address, on_start=on_start, progress=lambda n: bar.advance(task, n),
         )  # fmt: skip
     if counts[0]:

@@ -260,10 +260,8 @@ def bound_cells(control, lower, upper, search, latent_bound, *, chunk, workers=1
 
 def fill_bounds_file(
     path,
+    problem: Problem,
     control: Network,
-    edges: tuple[np.ndarray, np.ndarray],
-    search,
-    latent_bound: float,
     *,
     selection: tuple[slice, slice],
     settings: dict,
@@ -273,7 +271,8 @@ def fill_bounds_file(
     on_start=None,
     progress=None,
 ) -> dict[str, np.ndarray]:
-    """Control bounds of the ``selection`` of the grid's cells into the bounds file ``path`` (``verigan bounds``).
+    """Control bounds of the ``selection`` of the problem's grid cells into the bounds file ``path`` (``verigan
+    bounds``), with the problem's latent box and search.
 
     Cells already in the file (same `file_key`) are kept; finished cells are written as they complete (every
     2 s, atomically, and when interrupted), so a killed run loses no finished work.
@@ -290,6 +289,7 @@ def fill_bounds_file(
 
     from verigan.reach.cells import Grid, bounds_arrays
 
+    edges, search, latent_bound = problem.edges(), problem.settings.search, problem.latent_bound
     grid = Grid(*edges)
     shape = grid.shape
     key = file_key(edges, latent_bound, search, control)
