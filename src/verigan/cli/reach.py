@@ -275,10 +275,12 @@ def cli(
     require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound)
     if (refine or network_path is not None) and not latent_bound > 0:
         raise InputError(f"--network needs --latent-bound > 0, got {latent_bound}")
-    bounds_fn = None
-    if network_path is not None and (method != "paper" or bounds_path is None):
+    bounds_fn = net = None
+    if network_path is not None and (refine or method != "paper" or bounds_path is None):
+        net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
+    if net is not None and (method != "paper" or bounds_path is None):
         bounds_fn = _stored_bounds(
-            network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,
+            net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,
             store_dir or out.with_name(f"{out.stem}_store"),
         )  # fmt: skip
     try:
@@ -362,25 +364,20 @@ def _reach(a: dict) -> None:
     if method != "paper":
         results.update(_multistep(a, table, init, results))
 
-    refine, coeffs, latent_bound, search, max_cells = (
-        a["refine"], a["coeffs"], a["latent_bound"], a["search"], a["max_cells"]
-    )  # fmt: skip
-    nnet_normalization, input_scale = a["nnet_normalization"], a["input_scale"]
+    refine, latent_bound, search, max_cells = a["refine"], a["latent_bound"], a["search"], a["max_cells"]
     if refine:
         results.update(
             _refine(
                 table,
                 r1,
                 refine,
+                a["net"],
                 network_path,
-                coeffs,
                 latent_bound,
                 search,
                 max_cells,
                 grid_exit,
                 margin,
-                nnet_normalization,
-                input_scale,
             )
         )
 
@@ -390,12 +387,13 @@ def _reach(a: dict) -> None:
         _figures(out, results)
 
 
-def _stored_bounds(network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers, store_dir):
-    """The network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
+def _stored_bounds(
+    net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers, store_dir
+):  # fmt: skip
+    """The control network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
 
-    net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
     identity = {
         "network_sha256": network_sha256(network_path),
         "nnet_normalization": nnet_normalization,
@@ -550,20 +548,18 @@ def _refine(
     table,
     r1,
     rounds,
+    net,
     network_path,
-    coeffs,
     latent_bound,
     search,
     max_cells,
     grid_exit,
     margin,
-    nnet_normalization,
-    input_scale,
 ) -> dict:
-    """``--refine N``: N rounds of `verigan.reach.refine.refine_round`, P1 after each; timings and shares."""
+    """``--refine N``: N rounds of `verigan.reach.refine.refine_round` with the control network ``net``, P1
+    after each; timings and shares."""
     from verigan.reach import analysis, p1, refine
 
-    net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
     safe = r1.safe
     shares = [refine.safe_area_share(table.partition, safe)]
     seconds, verified, cells = [], [], [table.partition.n_cells]
