@@ -8,6 +8,8 @@ or Ray run gives exactly the results of one uninterrupted process.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +19,27 @@ from verigan._parallel import spans as chunk_spans
 from verigan.networks.network import Network
 from verigan.pipeline.problem import Problem, Settings
 from verigan.pipeline.store import STORE_VERSION, Progress, Store, key_of, no_progress, write_npz_atomic
+
+if TYPE_CHECKING:
+    from verigan.reach.cells import ControlTable
+
+
+@dataclass(frozen=True, eq=False)
+class BoundsResult:
+    """What the control-bounds stage gives: the grid's control table and how it was found.
+
+    Attributes:
+        table: the `verigan.reach.cells.ControlTable` of the grid (flat C order).
+        n_splits: (C, 2) branch-and-bound splits of each cell's (min, max) bound.
+        key: the store key; chunks, computed_chunks, reused_chunks: the store's chunks of the table.
+    """
+
+    table: ControlTable
+    n_splits: np.ndarray
+    key: str
+    chunks: int
+    computed_chunks: int
+    reused_chunks: int
 
 
 def cells(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -79,13 +102,8 @@ def compute_bounds(
     workers: int = 1,
     ray_address: str | None = None,
     progress: Progress = no_progress,
-) -> tuple[dict[str, np.ndarray], dict]:
-    """Per-cell control bounds of the whole grid, reusing stored chunks and storing each new one at once.
-
-    Returns:
-        (arrays of the flat grid: phi_min, phi_max, gap_min, gap_max (C,), converged (C,), n_splits (C, 2);
-        info: key, chunk counts).
-    """
+) -> BoundsResult:
+    """Per-cell control bounds of the whole grid, reusing stored chunks and storing each new one at once."""
     s = problem.settings
     lower, upper = cells(problem)
     n = lower.shape[0]
@@ -141,16 +159,11 @@ def compute_bounds(
             counter[0] = base + (sl.stop - sl.start)
             progress("bounds", counter[0], n)
     arrays = {k: np.concatenate([done[i][k] for i, _ in spans]) for k in _CHUNK_KEYS}
-    info = {
-        "key": key,
-        "chunks": len(spans),
-        "computed_chunks": len(todo),
-        "reused_chunks": len(spans) - len(todo),
-    }
-    return arrays, info
+    table = control_table(problem, arrays)
+    return BoundsResult(table, arrays["n_splits"], key, len(spans), len(todo), len(spans) - len(todo))
 
 
-def control_table(problem: Problem, arrays: dict):
+def control_table(problem: Problem, arrays: dict) -> ControlTable:
     """The `verigan.reach.cells.ControlTable` of the grid from `compute_bounds`'s arrays."""
     from verigan.reach.cells import ControlTable, Grid, Partition
 
@@ -159,15 +172,16 @@ def control_table(problem: Problem, arrays: dict):
     return ControlTable(part, a["phi_min"], a["phi_max"], a["gap_min"], a["gap_max"], a["converged"])
 
 
-def save_bounds(path, problem: Problem, arrays: dict, key: str) -> None:
-    """Write `compute_bounds`'s arrays as a bounds ``.npz`` (`verigan.reach.cells.bounds_arrays`, the layout of
+def save_bounds(path, problem: Problem, result: BoundsResult) -> None:
+    """Write a `BoundsResult` as a bounds ``.npz`` (`verigan.reach.cells.bounds_arrays`, the layout of
     ``verigan bounds``), the problem as its settings and the store key as their hash."""
     from verigan.reach.cells import Grid, bounds_arrays
 
-    a = arrays
-    cells = {**a, "n_splits_min": a["n_splits"][:, 0], "n_splits_max": a["n_splits"][:, 1]}
+    t = result.table
+    cells = {k: getattr(t, k) for k in ("phi_min", "phi_max", "gap_min", "gap_max", "converged")}
+    cells.update(n_splits_min=result.n_splits[:, 0], n_splits_max=result.n_splits[:, 1])
     settings = json.dumps(problem.to_dict(), sort_keys=True)
-    write_npz_atomic(path, bounds_arrays(Grid(*problem.edges()), cells, settings=settings, settings_hash=key))
+    write_npz_atomic(path, bounds_arrays(Grid(*problem.edges()), cells, settings=settings, settings_hash=result.key))
 
 
 BOUNDS_FILE_VERSION = 8

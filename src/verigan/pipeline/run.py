@@ -12,7 +12,7 @@ from pathlib import Path
 
 from verigan._errors import InputError
 from verigan.pipeline.bounds_stage import cells as cells
-from verigan.pipeline.bounds_stage import compute_bounds, control_table, save_bounds
+from verigan.pipeline.bounds_stage import compute_bounds, save_bounds
 from verigan.pipeline.networks import load_networks as load_networks
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability, save_reach
@@ -60,19 +60,19 @@ def run(
     timings["load"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    b, info = compute_bounds(problem, nets.control, store, workers=workers, ray_address=ray_address, progress=progress)
+    bounds = compute_bounds(problem, nets.control, store, workers=workers, ray_address=ray_address, progress=progress)
     timings["bounds"] = time.perf_counter() - start
-    table = control_table(problem, b)
+    table = bounds.table
     grid = table.partition.grid
     bounds_path = out / "bounds.npz"
-    save_bounds(bounds_path, problem, b, info["key"])
+    save_bounds(bounds_path, problem, bounds)
 
     start = time.perf_counter()
     reach = reachability(problem, table)
     reach_path = out / "reach.npz"
     save_reach(reach_path, problem, reach["result"])
     if problem.reach.method != "paper":
-        reach = refined_reachability(problem, table, reach, nets.control, store, info["key"], workers, progress)
+        reach = refined_reachability(problem, table, reach, nets.control, store, bounds.key, workers, progress)
     timings["reach"] = time.perf_counter() - start
     s = problem.settings
 
@@ -101,7 +101,7 @@ def run(
         skipped["simulate"] = "simulate = false" if not s.simulate else "the controller does not give (p̂, θ̂)"
 
     run_info = {"workers": workers, "ray": ray_address}
-    summary = summary_of(problem, b, info, table, reach, recall, runs, skipped, nets.sources, timings, run_info)
+    summary = summary_of(problem, bounds, reach, recall, runs, skipped, nets.sources, timings, run_info)
     start = time.perf_counter()
     from verigan.report.html import report_page
     from verigan.report.run_figures import run_figures

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from verigan.pipeline.bounds_stage import BoundsResult
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.simulate_stage import SIM_DURATION, SIM_STARTS_P
 
@@ -29,16 +30,17 @@ def _share(mask, within) -> float | None:
 
 
 def summary_of(
-    problem: Problem, b: dict, info: dict, table, reach: dict, recall, runs, skipped: dict, sources: dict,
+    problem: Problem, bounds: BoundsResult, reach: dict, recall, runs, skipped: dict, sources: dict,
     timings: dict, run: dict,
 ) -> dict[str, Any]:  # fmt: skip
     """The summary of one run (``files`` and the report's timing are added when they are written)."""
+    table = bounds.table
     r1, r2 = reach["p1"], reach["p2"]
     on = ~reach["failure"]
     s = problem.settings
     steps = problem.reach.steps_per_edge if problem.reach.method == "unrolled" else 1
     converged_step = steps * int(r2.converged_step) if r2.converged_step >= 0 else -1
-    gaps = np.concatenate([b["gap_min"], b["gap_max"]])
+    gaps = np.concatenate([table.gap_min, table.gap_max])
     known = np.isfinite(gaps)
     summary: dict[str, Any] = {
         "problem": problem.name,
@@ -59,15 +61,15 @@ def summary_of(
         },
         "bounds": {
             "cells": int(table.phi_min.size),
-            "both_converged_share": float(b["converged"].mean()),
+            "both_converged_share": float(table.converged.mean()),
             "median_gap_deg": float(np.median(gaps[known])) if known.any() else None,
             "max_gap_deg": float(gaps[known].max()) if known.any() else None,
             "unknown_cells": int(table.unknown().sum()),
             "unusable_cells": int(reach["unusable"].sum()),
-            "store_key": info["key"],
-            "chunks": info["chunks"],
-            "computed_chunks": info["computed_chunks"],
-            "reused_chunks": info["reused_chunks"],
+            "store_key": bounds.key,
+            "chunks": bounds.chunks,
+            "computed_chunks": bounds.computed_chunks,
+            "reused_chunks": bounds.reused_chunks,
         },
         "reach": {
             "edges": int(reach["graph"].n_edges),
