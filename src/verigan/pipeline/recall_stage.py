@@ -10,6 +10,7 @@ from verigan._parallel import spans as chunk_spans
 from verigan.networks.network import Network
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.store import STORE_VERSION, Progress, Store, key_of, no_progress
+from verigan.recall.distance import Distances, RecallResult
 
 
 def held_out_set(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +29,9 @@ def held_out_set(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(images, dtype=np.float64), states
 
 
-def compute_recall(problem: Problem, generator: Network, store: Store, progress: Progress = no_progress) -> dict:
+def compute_recall(
+    problem: Problem, generator: Network, store: Store, progress: Progress = no_progress
+) -> RecallResult:
     """Certified and sampled distances of the held-out set to the generator, in stored chunks of images."""
     from verigan.recall import certified_distance, latent_box, sampled_distance
 
@@ -82,6 +85,7 @@ def compute_recall(problem: Problem, generator: Network, store: Store, progress:
         }
         store.put(key, i, done[i])
         progress("recall", sl.stop, n)
-    arrays = {k: np.concatenate([done[i][k] for i, _ in spans]) for k in done[spans[0][0]]} if spans else {}
-    generated = generator.evaluate(np.c_[arrays["z_best"], states[:, :2]]).reshape(images.shape)
-    return {"images": images, "states": states, "key": key, "generated": generated, **arrays}
+    a = {k: np.concatenate([done[i][k] for i, _ in spans]) for k in done[spans[0][0]]} if spans else {}
+    generated = generator.evaluate(np.c_[a["z_best"], states[:, :2]]).reshape(images.shape)
+    d = Distances(a["lower"], a["upper"], a["z_best"], a["converged"], a["splits"], s.recall_tol)
+    return RecallResult(d, a["sampled"], images, states, generated, key)

@@ -55,9 +55,9 @@ def summary_of(
             "reach_method": problem.reach.method,
             "steps_per_edge": steps,
             "r_max": s.r_max,
-            "recall_certified_lower": None if recall is None else float(np.mean(recall["upper"] <= s.r_max)),
-            "recall_certified_upper": None if recall is None else float(np.mean(recall["lower"] <= s.r_max)),
-            "recall_sampled": None if recall is None else float(np.mean(recall["sampled"] <= s.r_max)),
+            "recall_certified_lower": None if recall is None else float(np.mean(recall.distances.upper <= s.r_max)),
+            "recall_certified_upper": None if recall is None else float(np.mean(recall.distances.lower <= s.r_max)),
+            "recall_sampled": None if recall is None else float(np.mean(recall.sampled <= s.r_max)),
         },
         "bounds": {
             "cells": int(table.phi_min.size),
@@ -83,10 +83,10 @@ def summary_of(
         "recall": None
         if recall is None
         else {
-            "images": int(len(recall["upper"])),
-            "converged_share": float(recall["converged"].mean()),
-            "median_upper": float(np.median(recall["upper"])),
-            "store_key": recall["key"],
+            "images": int(len(recall.distances.upper)),
+            "converged_share": float(recall.distances.converged.mean()),
+            "median_upper": float(np.median(recall.distances.upper)),
+            "store_key": recall.key,
         },
         "simulate": None
         if runs is None

@@ -68,6 +68,26 @@ class Distances:
     tol: float
 
 
+@dataclass(frozen=True, eq=False)
+class RecallResult:
+    """What the recall stage gives: a held-out set's certified and sampled distances to the generator.
+
+    Attributes:
+        distances: the certified `Distances` of the held-out images.
+        sampled: ``(N,)`` sampled distances (upper bounds of the true minimum).
+        images: ``(N, 8, 16)`` the held-out images; states: ``(N, 3)`` theirs.
+        generated: ``(N, 8, 16)`` G(z_best, s), the attained points of the certified upper bounds.
+        key: the store key of the distances.
+    """
+
+    distances: Distances
+    sampled: Array
+    images: Array
+    states: Array
+    generated: Array
+    key: str
+
+
 @dataclass(frozen=True)
 class SampledDistances:
     """The sampling (approximate) distance: ``distance[i] = min_k ‖G(z_k, s_i) − o_i‖₂`` over the samples.

@@ -25,17 +25,10 @@ def run_figures(problem, grid, table, reach, recall, runs) -> dict:
         "Control bounds": bounds_figure(grid, table, problem),
     }
     if recall is not None:
-        from verigan.recall import Distances, extremes, radii, recall_curve
+        from verigan.recall import extremes, radii, recall_curve
         from verigan.report import recall_figures as qf
 
-        d = Distances(
-            recall["lower"],
-            recall["upper"],
-            recall["z_best"],
-            recall["converged"],
-            recall["splits"],
-            problem.settings.recall_tol,
-        )
+        d = recall.distances
         r = radii(d.upper)
         figs["Recall curve"] = qf.recall_curves(r, {"generator": (recall_curve(d.upper, r), recall_curve(d.lower, r))})
         figs["Distance histogram"] = qf.distance_histograms({"generator": d})
@@ -43,8 +36,8 @@ def run_figures(problem, grid, table, reach, recall, runs) -> dict:
         pick = np.r_[closest, furthest]
         # the generated images are the attained points of the certified upper bounds, drawn for comparison
         figs["Closest and furthest held-out images"] = qf.image_pairs(
-            recall["images"][pick],
-            recall["generated"][pick],
+            recall.images[pick],
+            recall.generated[pick],
             d.upper[pick],
             [f"closest {i + 1}" for i in range(len(closest))] + [f"furthest {i + 1}" for i in range(len(furthest))],
         )
