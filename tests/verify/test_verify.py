@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from tests._cli import one_line_error
+from tests._milp import SOLVER_TOL, milp_min_residual
 from tests._nets import random_network
 from tests._shared import SHARED
-from tests.verify._oracle import SOLVER_TOL, milp_min_residual
 from verigan.bounds.base import Layers
 from verigan.cli.main import main
 from verigan.networks.onnx import load_onnx, save_onnx
