@@ -102,6 +102,22 @@ class Checker:
         return Counterexample(point, y)
 
 
+class _Accept:
+    """A search's ``accept`` for one case: a candidate is reported only as the checker's counterexample, which it
+    keeps (``found``)."""
+
+    def __init__(self, checker: Checker, case: Case):
+        self.checker, self.case = checker, case
+        self.found: Counterexample | None = None
+
+    def __call__(self, x: Array) -> Array | None:
+        cx = self.checker.check(self.case, x)
+        if cx is None:
+            return None
+        self.found = cx
+        return cx.x
+
+
 # --- worker processes --------------------------------------------------------------------------------------
 
 _STOP = None
@@ -138,15 +154,7 @@ def _piece(key, network, onnx_path, case, lower, upper, deadline, settings) -> t
     layers, checker = _CACHE["layers"], _CACHE["checker"]
     stop = _STOP
     assert stop is not None  # set by _init_worker in every worker process
-    found = {}
-
-    def accept(x):
-        cx = checker.check(case, x)
-        if cx is not None:
-            found["cx"] = cx
-            return cx.x
-        return None
-
+    accept = _Accept(checker, case)
     outcome = search(
         layers,
         case,
@@ -160,7 +168,7 @@ def _piece(key, network, onnx_path, case, lower, upper, deadline, settings) -> t
     )
     if outcome.result == "sat":
         stop.set()
-    return Outcome(outcome.result, outcome.point, outcome.boxes), found.get("cx")
+    return Outcome(outcome.result, outcome.point, outcome.boxes), accept.found
 
 
 class Workers:
@@ -207,15 +215,7 @@ def solve_case(
     key,
 ) -> tuple[str, Counterexample | None, int]:
     """One case: ``(result, counterexample, boxes bounded)``."""
-    found = {}
-
-    def accept(x):
-        cx = checker.check(case, x)
-        if cx is not None:
-            found["cx"] = cx
-            return cx.x
-        return None
-
+    accept = _Accept(checker, case)
     lo, hi = network.restrict_box(*proof_box(case.lower, case.upper))
     parallel = workers.pool is not None
     first = search(
@@ -231,7 +231,7 @@ def solve_case(
         min_seconds=HANDOFF_SECONDS,
     )
     if first.result != "unknown" or first.pending is None or not parallel:
-        return first.result, found.get("cx"), first.boxes
+        return first.result, accept.found, first.boxes
     # deal the open sub-boxes out, interleaved (neighbours in the depth-first stack are alike in difficulty)
     plo, phi = first.pending
     n_pieces = min(plo.shape[0], PIECES_PER_WORKER * workers.n)
