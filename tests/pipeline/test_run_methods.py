@@ -43,6 +43,9 @@ def test_the_default_method_is_the_papers(tmp_path):
         ('[reach]\nmethod = "subcell"\nsteps_per_edge = 2', "reach.steps_per_edge: 2"),
         ("[reach]\nbudget = -1", "reach.budget: -1"),
         ("[reach]\nmax_level = 9", "reach.max_level: 9"),
+        ("[reach]\ngraph_level = 4", "reach.graph_level: 4"),
+        ("[reach]\npieces = [2, 0]", "reach.pieces: 2 × 0: each must be between 1 and 64"),
+        ("[reach]\npieces = [2]", "reach.pieces: must be a list of 2 integers"),
         ("[reach]\nsteps = 2", "unknown key reach.steps"),
     ],
 )

@@ -10,7 +10,7 @@ from tests._milp import SOLVER_TOL, milp_maximum
 from verigan.optimize import control_bounds
 from verigan.reach import multistep, p1, p2
 from verigan.reach.cells import ControlTable, Grid, Partition
-from verigan.reach.dynamics import successor_boxes
+from verigan.reach.dynamics import control_step, successor_boxes
 from verigan.reach.successors import from_table
 
 from ._closedloop import simulate, steering_network
@@ -86,6 +86,58 @@ def test_subcells_tile_the_cell_exactly_and_nest_in_their_parents():
         assert (up_lo[:, parent] <= lo).all() and (hi <= up_hi[:, parent]).all()
 
 
+def test_split_step_pieces_cover_every_held_steering_and_start_and_tighten_the_snap(rng):
+    g = grid(p=(-11.0, 11.0, 12), theta=(-30.0, 30.0, 12))
+    t = linear_table(g, widen=2.5)
+    part = t.partition
+    assert (multistep.split_graph(t, (1, 1)).matrix() != from_table(t).matrix()).nnz == 0  # (1, 1): the paper's
+    lo, hi, valid, owner = multistep.split_step(part.lower, part.upper, t.phi_min, t.phi_max, (3, 5))
+    whole_lo, whole_hi, _ = multistep.step_boxes(part.lower, part.upper, t.phi_min, t.phi_max)
+    assert valid.all() and owner.shape == (15 * part.n_cells,)
+    assert (whole_lo[owner] <= lo).all() and (hi <= whole_hi[owner]).all()  # pieces inside the paper's box
+    n = 200
+    for c in rng.choice(part.n_cells, 12, replace=False):
+        p0 = rng.uniform(part.lower[c, 0], part.upper[c, 0], n)
+        t0 = rng.uniform(part.lower[c, 1], part.upper[c, 1], n)
+        phi = rng.uniform(t.phi_min[c], t.phi_max[c], n)
+        p0[:4], t0[:4] = part.lower[c, 0], part.upper[c, 1]  # corners and the interval's ends too
+        phi[:2], phi[2:4] = t.phi_min[c], t.phi_max[c]
+        p_end, t_end = control_step(p0, t0, phi)
+        mine = np.flatnonzero(owner == c)
+        inside = (lo[mine, None, 0] <= p_end) & (p_end <= hi[mine, None, 0])
+        inside &= (lo[mine, None, 1] <= t_end) & (t_end <= hi[mine, None, 1])
+        assert inside.any(axis=0).all()
+    split = multistep.split_graph(t, (2, 8)).matrix()
+    paper = from_table(t).matrix()
+    assert (split > paper).nnz == 0 and split.nnz < paper.nnz  # a subset, and a strict one here
+
+
+def test_subdivide_keeps_every_edge_and_bound_and_project_reads_sub_cells_on_the_base_grid():
+    g = grid(p=(-11.0, 11.0, 6), theta=(-30.0, 30.0, 5))
+    t = linear_table(g, widen=1.0)
+    fine, base = multistep.subdivide(t, 2)
+    fg = fine.partition.grid
+    assert fg.shape == (24, 20) and np.array_equal(fg.p_edges[::4], g.p_edges)
+    assert np.array_equal(fg.theta_edges[::4], g.theta_edges) and (np.diff(fg.p_edges) > 0).all()
+    assert np.array_equal(fine.phi_min, t.phi_min[base]) and np.array_equal(fine.phi_max, t.phi_max[base])
+    fp = fine.partition
+    assert (fp.lower >= t.partition.lower[base]).all() and (fp.upper <= t.partition.upper[base]).all()
+    assert np.array_equal(np.bincount(base), np.full(g.n_cells, 16))
+    # a base cell is reached when one sub-cell is, safe only when all are
+    off = t.partition.off_runway()
+    reach = np.zeros((1, fp.n_cells), dtype=bool)
+    reach[0, 5] = True
+    safe = np.ones(fp.n_cells, dtype=bool)
+    safe[7] = False
+    edges = multistep.base_edges(fine, 1)
+    out = multistep.Outcome(edges, p1.P1Result(safe, ~safe, fp.off_runway()), p2.P2Result(reach, -1, np.zeros(1, bool),
+                            np.zeros(1, bool)), 0, 0, level=np.zeros(fp.n_cells, np.int64), may_fail=~safe)  # fmt: skip
+    got = multistep.project(out, base, g.n_cells, off)
+    assert got.p2.reach[0].tolist() == (np.arange(g.n_cells) == base[5]).tolist()
+    assert got.p1.safe.tolist() == (np.arange(g.n_cells) != base[7]).tolist()
+    assert got.may_fail.sum() == 1 and got.level.tolist() == [0] * g.n_cells
+
+
 @pytest.mark.parametrize("steps", [2, 3])
 def test_the_composed_paper_graph_gives_the_papers_sets_every_m_steps_and_the_same_p1(steps):
     g = grid(theta=(-30.0, 30.0, 24))
@@ -103,15 +155,23 @@ def test_the_composed_paper_graph_gives_the_papers_sets_every_m_steps_and_the_sa
         assert np.array_equal(r2.reach[k], paper2.reach[min(k * steps, paper2.reach.shape[0] - 1)])
 
 
-@pytest.mark.parametrize(("steps", "max_level"), [(1, 2), (2, 1), (3, 1)])
-def test_closed_loops_stay_in_the_reported_sets_and_on_the_runway_from_safe_cells(rng, steps, max_level):
+@pytest.mark.parametrize(
+    ("steps", "max_level", "graph_level", "pieces"),
+    [(1, 2, 0, (1, 1)), (2, 1, 0, (1, 1)), (3, 1, 0, (1, 1)), (1, 1, 1, (2, 4)), (2, 0, 1, (1, 4)), (1, 0, 2, (1, 1))],
+)
+def test_closed_loops_stay_in_the_reported_sets_and_on_the_runway_from_safe_cells(
+    rng, steps, max_level, graph_level, pieces
+):
     net = steering_network(rng)
     g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
     t = _table(net, g)
     part = t.partition
     init = p2.initial_set(part, [-10.0, -10.0], [10.0, 10.0])
-    out = multistep.refine_edges(t, _engine(net), init, steps=steps, max_level=max_level, max_steps=40)
-    assert out.rounds > 0 and out.stopped == "settled"
+    out = multistep.refine_edges(
+        t, _engine(net), init, steps=steps, max_level=max_level, max_steps=40, graph_level=graph_level, pieces=pieces
+    )
+    assert out.stopped == "settled" and (out.rounds > 0 or max_level == 0)
+    assert out.p1.safe.shape == out.p2.reach[0].shape == out.level.shape == out.may_fail.shape == (part.n_cells,)
     paper = multistep.solve(multistep.base_edges(t, steps), part.off_runway(), init, max_steps=40)
     assert out.p2.reach[-1].sum() < paper[1].reach[-1].sum()  # it does buy something on this net
     assert out.p1.safe.sum() >= paper[0].safe.sum()
@@ -132,8 +192,11 @@ def test_closed_loops_stay_in_the_reported_sets_and_on_the_runway_from_safe_cell
             assert sets[cells].all(), (adversarial, k)
 
 
-@pytest.mark.parametrize(("steps", "level"), [(1, 1), (2, 0), (2, 1), (3, 0)])
-def test_successor_sets_hold_the_exact_ones_and_every_sampled_state(rng, steps, level):
+@pytest.mark.parametrize(
+    ("steps", "level", "pieces"), [(1, 1, (1, 1)), (2, 0, (1, 1)), (2, 1, (1, 1)), (3, 0, (1, 1)), (1, 0, (3, 8)),
+                                   (2, 1, (2, 4))]
+)  # fmt: skip
+def test_successor_sets_hold_the_exact_ones_and_every_sampled_state(rng, steps, level, pieces):
     net = steering_network(rng, hidden=6)
     g = grid(p=(-11.0, 11.0, 8), theta=(-30.0, 30.0, 8))
     t = _table(net, g)
@@ -150,17 +213,18 @@ def test_successor_sets_hold_the_exact_ones_and_every_sampled_state(rng, steps, 
         asked.append((lo, hi, out))
         return out
 
-    got = multistep.cell_edges(g, t, cells, level, steps, engine, parents=parents)
+    got = multistep.cell_edges(g, t, cells, level, steps, engine, parents=parents, pieces=pieces)
     # the engine's bounds on every box it was asked about lie outside the attained extremes
     for lo, hi, (b_lo, b_hi) in asked:
         x_lo, x_hi = _oracle(net)(lo, hi)
         assert (b_lo <= x_lo).all() and (x_hi <= b_hi).all()
     # the exact successor sets (attained steering ranges) are inside the reported ones
-    exact = multistep.cell_edges(g, t, cells, level, steps, _oracle(net), parents=parents)
+    exact = multistep.cell_edges(g, t, cells, level, steps, _oracle(net), parents=parents, pieces=pieces)
     got_rows, exact_rows = got[0].toarray(), exact[0].toarray()
     assert (exact_rows <= got_rows).all() and not got[4].any() and not exact[4].any()
     # every sampled closed loop lands in the oracle's sound sets (widened by the solver's tolerance) and ours
-    sound = multistep.cell_edges(g, t, cells, level, steps, _oracle(net, SOLVER_TOL), parents=parents)[0].toarray()
+    sound = multistep.cell_edges(g, t, cells, level, steps, _oracle(net, SOLVER_TOL), parents=parents, pieces=pieces)
+    sound = sound[0].toarray()
     part = t.partition
     n = 400
     for j, c in enumerate(cells):

@@ -34,6 +34,8 @@ The TOML file (paths relative to the file; every key optional unless said)::
     steps_per_edge = 1                  # unrolled: control steps per graph edge (2 when not given)
     budget = inf                        # seconds of sub-cell refinement
     max_level = 2                       # finest sub-cells: 2^max_level per side
+    graph_level = 2                     # subcell/unrolled: the graph's nodes are sub-cells, 2^graph_level per side
+    pieces = [2, 8]                     # subcell/unrolled: each step taken in (heading, steering) pieces
 
     [settings]                          # how hard to try (`Settings`); overridable from the command line
     tol = 0.01
@@ -125,18 +127,28 @@ SEARCH_FIELDS = tuple(f.name for f in dataclasses.fields(Search))
 REACH_METHODS = ("paper", "subcell", "unrolled")
 
 
+MAX_GRAPH_LEVEL = 3
+"""Deepest sub-cell graph: 8 × 8 nodes per cell (the graph grows with 16^level edges per cell)."""
+MAX_PIECES = 64
+"""Most pieces per dimension of one step."""
+
+
 @dataclass(frozen=True)
 class ReachSettings:
     """How the successor graph is built: the paper's, or refined with the network (`verigan.reach.multistep`).
 
     ``steps_per_edge`` control steps per edge (unrolled only), ``budget`` seconds of refinement after which no
-    new batch of cells starts, ``max_level`` the finest sub-cells (2^max_level per side).
+    new batch of cells starts, ``max_level`` the finest sub-cells (2^max_level per side) bounded by the network,
+    ``graph_level`` the sub-cells (2^graph_level per side, each with its cell's bounds) that are the graph's nodes,
+    ``pieces`` the (heading, steering) pieces each step is taken in (`verigan.reach.multistep.split_step`).
     """
 
     method: str = "paper"
     steps_per_edge: int = 1
     budget: float = math.inf
     max_level: int = 2
+    graph_level: int = 2
+    pieces: tuple[int, int] = (2, 8)
 
 
 @dataclass(frozen=True)
@@ -241,7 +253,7 @@ _TABLES = {
     "state": {"names", "lower", "upper", "grid"},
     "failure": {"safe_lower", "safe_upper"},
     "initial": {"lower", "upper", "max_steps"},
-    "reach": {"method", "steps_per_edge", "budget", "max_level"},
+    "reach": {"method", "steps_per_edge", "budget", "max_level", "graph_level", "pieces"},
 }
 _NETWORK_KEYS = {"file", "nnet_normalization", "input_scale"}
 
@@ -364,7 +376,13 @@ def _reach_settings(c: _Checker, table: dict, dynamics: str) -> ReachSettings:
     max_level = c.integer(table, "reach.max_level", 2)
     if not 0 <= max_level <= 6:
         raise c.fail("reach.max_level", f"{max_level}: must be between 0 and 6")
-    return ReachSettings(method, steps, budget, max_level)
+    graph_level = c.integer(table, "reach.graph_level", ReachSettings.graph_level)
+    if not 0 <= graph_level <= MAX_GRAPH_LEVEL:
+        raise c.fail("reach.graph_level", f"{graph_level}: must be between 0 and {MAX_GRAPH_LEVEL}")
+    pieces = c.integers(table, "reach.pieces", 2, list(ReachSettings.pieces))
+    if not all(1 <= n <= MAX_PIECES for n in pieces):
+        raise c.fail("reach.pieces", f"{pieces[0]} × {pieces[1]}: each must be between 1 and {MAX_PIECES}")
+    return ReachSettings(method, steps, budget, max_level, graph_level, (pieces[0], pieces[1]))
 
 
 def settings_from(path, table: dict, base: Settings | None = None) -> Settings:

@@ -48,7 +48,8 @@ def refined_reachability(problem: Problem, table, paper: dict, control, store, b
     with bounds as bounds_fn:
         out = multistep.refine_edges(
             usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
-            grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget,
+            grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget, graph_level=rs.graph_level,
+            pieces=rs.pieces,
             progress=lambda d: progress("refine", d["round"], d["round"] + 1),
         )  # fmt: skip
         boxes = {"computed": bounds_fn.computed, "stored": bounds_fn.found}

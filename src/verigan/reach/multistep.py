@@ -44,7 +44,7 @@ import scipy.sparse as sp
 from verigan._errors import ProblemError
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.reach import p1, p2
-from verigan.reach.cells import RUNWAY_HALF_WIDTH, ControlTable, Grid
+from verigan.reach.cells import RUNWAY_HALF_WIDTH, ControlTable, Grid, Partition
 from verigan.reach.dynamics import corner_step
 from verigan.reach.successors import GRID_EXITS, SuccessorGraph, from_table
 
@@ -87,8 +87,11 @@ class Outcome:
         edges: the final edges.
         p1: the P1 verdict on them; p2: the reachable sets, entry t at control step ``steps · t``.
         rounds: refinement rounds done; boxes: steering bounds asked of ``bounds_fn``.
-        history: per round (after it): (P2 fixed-point size or −1, P1 safe on-runway count, cells refined).
+        history: per round (after it): (P2 fixed-point size or −1, P1 safe on-runway count, cells refined),
+            counted on the base grid.
         stopped: why the refinement stopped: "settled" (nothing left to refine) or "budget".
+        level: (C,) the deepest refinement level per cell of the base grid (−1: the composed base graph);
+        may_fail: (C,) some state of the cell may fail within an edge (`Edges.may_fail`), on the base grid.
     """
 
     edges: Edges
@@ -98,6 +101,8 @@ class Outcome:
     boxes: int
     history: list = field(default_factory=list)
     stopped: str = "settled"
+    level: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    may_fail: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[Array, Array, BoolArray]:
@@ -122,6 +127,51 @@ def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tu
     next_lower[keep] = np.stack([p_lo[ok], t_lo[ok]], axis=1)
     next_upper[keep] = np.stack([p_hi[ok], t_hi[ok]], axis=1)
     return next_lower, next_upper, valid
+
+
+def split_step(
+    lower: Array, upper: Array, phi_min: Array, phi_max: Array, pieces: tuple[int, int]
+) -> tuple[Array, Array, BoolArray, IntArray]:
+    """`step_boxes` of each box with its heading range split into ``pieces[0]`` and its steering interval into
+    ``pieces[1]`` equal parts: the boxes of the ``pieces[0] · pieces[1]`` pieces of each box (no network call).
+
+    Why: the state after a step is increasing in θ and φ together (`verigan.reach.dynamics`), so one box over a
+    wide steering interval is the hull of a thin sheared set; the pieces' boxes follow that set, and their union
+    tends to the exact one-step image of the box × [φ_min, φ_max] as the pieces shrink. Sound: φ is held for the
+    whole step, so each trajectory has one φ, in one piece, and starts in one heading piece; the pieces' edges
+    are the box's ends plus its width times exact fractions, neighbours sharing their edges (as `subcells`).
+    A piece that breaks the corner rule's conditions makes its whole box invalid.
+
+    Returns:
+        next_lower, next_upper: (K · P, 2), P = pieces[0] · pieces[1], piece ``j`` of box ``i`` at ``i · P + j``;
+        valid: (K,) every piece of the box is valid; owner: (K · P,) the box of each piece.
+    """
+    n_t, n_f = pieces
+    if n_t < 1 or n_f < 1:
+        raise ProblemError(f"dynamics pieces {pieces}: each must be ≥ 1")
+    k = lower.shape[0]
+    per = n_t * n_f
+    b, c = np.divmod(np.arange(per), n_f)
+    t_lo, t_hi = _fractions(lower[:, 1], upper[:, 1], n_t)
+    f_lo, f_hi = _fractions(phi_min, phi_max, n_f)
+    lo = np.empty((k, per, 2))
+    hi = np.empty((k, per, 2))
+    lo[:, :, 0], hi[:, :, 0] = lower[:, None, 0], upper[:, None, 0]
+    lo[:, :, 1], hi[:, :, 1] = t_lo[:, b], t_hi[:, b]
+    n_lo, n_hi, ok = step_boxes(lo.reshape(-1, 2), hi.reshape(-1, 2), f_lo[:, c].ravel(), f_hi[:, c].ravel())
+    owner = np.repeat(np.arange(k), per)
+    valid = ok.reshape(k, per).all(axis=1)
+    return n_lo, n_hi, valid, owner
+
+
+def _fractions(lo: Array, hi: Array, n: int) -> tuple[Array, Array]:
+    """(K, n) lower and upper ends of n equal parts of each interval [lo, hi]; the outer ends are the interval's
+    own and neighbours share their ends exactly. Non-finite ends stay as they are (the step marks them)."""
+    frac = np.arange(n + 1) / n
+    with np.errstate(invalid="ignore"):
+        edges = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
+    edges[:, 0], edges[:, -1] = lo, hi
+    return edges[:, :-1], edges[:, 1:]
 
 
 def subcells(lower: Array, upper: Array, level: int) -> tuple[Array, Array]:
@@ -218,8 +268,30 @@ def touched_cells(
     return touched, exits_p, exits_theta
 
 
-def base_edges(table: ControlTable, steps: int, *, grid_exit: str = "clamp", margin: float = 0.0) -> Edges:
-    """The paper's one-step graph composed ``steps`` times (no refinement): the edges every cell starts from.
+def split_graph(
+    table: ControlTable, pieces: tuple[int, int], *, grid_exit: str = "clamp", margin: float = 0.0
+) -> SuccessorGraph:
+    """The one-step successor graph of a table with each cell's step taken in pieces (`split_step`): the cells
+    touched by some piece's box (the paper's closed, clamped overlaps). With ``(1, 1)`` it is the paper's graph
+    (`verigan.reach.successors.from_table`); cells without usable bounds are unknown."""
+    part = table.partition
+    idx = np.flatnonzero(~table.unknown())
+    n_lo, n_hi, valid, piece = split_step(part.lower[idx], part.upper[idx], table.phi_min[idx], table.phi_max[idx],
+                                          pieces)  # fmt: skip
+    keep = valid[piece]
+    touched, ex_p, ex_t = touched_cells(
+        part.grid, n_lo[keep] - margin, n_hi[keep] + margin, idx[piece[keep]], part.n_cells, grid_exit=grid_exit
+    )
+    unknown = np.ones(part.n_cells, dtype=bool)
+    unknown[idx[valid]] = False
+    return _graph(touched, unknown, ex_p, ex_t, grid_exit)
+
+
+def base_edges(
+    table: ControlTable, steps: int, *, grid_exit: str = "clamp", margin: float = 0.0, pieces: tuple[int, int] = (1, 1)
+) -> Edges:
+    """The one-step graph composed ``steps`` times (no refinement): the edges every cell starts from; the
+    paper's graph, or with ``pieces`` its steps taken in pieces (`split_graph`, no network call).
 
     A cell may fail within the edge when a path of fewer than ``steps`` one-step edges from it (the empty path
     included) reaches a cell that fails by itself (off the runway, unknown, or leaving the grid:
@@ -228,7 +300,10 @@ def base_edges(table: ControlTable, steps: int, *, grid_exit: str = "clamp", mar
     """
     if steps < 1:
         raise ProblemError(f"steps per edge {steps}: must be ≥ 1")
-    one = from_table(table, grid_exit=grid_exit, margin=margin)
+    if pieces == (1, 1):
+        one = from_table(table, grid_exit=grid_exit, margin=margin)
+    else:
+        one = split_graph(table, pieces, grid_exit=grid_exit, margin=margin)
     adjacency = one.matrix().astype(np.int64)
     fail = p1.failure_sources(one, table.partition.off_runway())
     unknown, ex_p, ex_t = one.unknown.copy(), one.exits_p.copy(), one.exits_theta.copy()
@@ -274,6 +349,7 @@ def cell_edges(
     parents: dict | None = None,
     grid_exit: str = "clamp",
     margin: float = 0.0,
+    pieces: tuple[int, int] = (1, 1),
 ) -> tuple[sp.csr_array, BoolArray, BoolArray, BoolArray, BoolArray, dict, int]:
     """Unrolled ``steps``-step successors of some cells from their level-``level`` sub-cells.
 
@@ -282,6 +358,7 @@ def cell_edges(
         bounds_fn: steering bounds over (K, 2) state boxes (with the latent box), sound.
         parents: cell -> list over k of (lo, hi) bounds of the sub-cells' k-th boxes one level up (or the
             cell's own boxes at level 0), intersected into this level's.
+        pieces: the last step of each box is taken in (heading, steering) pieces (`split_step`).
 
     Returns:
         touched (S, C) boolean CSR, exits_p, exits_theta, may_fail, unknown ((S,) each), the bounds per cell
@@ -329,25 +406,99 @@ def cell_edges(
             )
         for j, c in enumerate(cells):
             mine[int(c)].append((f_lo[j * per : (j + 1) * per].copy(), f_hi[j * per : (j + 1) * per].copy()))
-        n_lo, n_hi, ok = step_boxes(lo, hi, f_lo, f_hi)
-        valid &= ok
         last = k == steps - 1
+        if last and pieces != (1, 1):  # the last box is only snapped: its pieces follow the image more closely
+            n_lo, n_hi, ok, piece = split_step(lo, hi, f_lo, f_hi, pieces)
+        else:
+            n_lo, n_hi, ok = step_boxes(lo, hi, f_lo, f_hi)
+            piece = np.arange(lo.shape[0])
+        valid &= ok
         widen = margin if last else margin + INTERMEDIATE_MARGIN
         n_lo, n_hi = n_lo - widen, n_hi + widen
         if not last:
             p_lo = np.where(valid, n_lo[:, 0], 0.0)
             p_hi = np.where(valid, n_hi[:, 0], 0.0)
             fails |= valid & ((p_lo < -RUNWAY_HALF_WIDTH) | (p_hi > RUNWAY_HALF_WIDTH))
-        lo, hi = np.where(valid[:, None], n_lo, lo), np.where(valid[:, None], n_hi, hi)
+            lo, hi = np.where(valid[:, None], n_lo, lo), np.where(valid[:, None], n_hi, hi)
     unknown = np.bincount(owner[~valid], minlength=s) > 0
     may_fail = (np.bincount(owner[fails], minlength=s) > 0) | unknown
-    landed = valid & ~unknown[owner]
-    touched, ex_p, ex_t = touched_cells(grid, lo[landed], hi[landed], owner[landed], s, grid_exit=grid_exit)
+    landed = (valid & ~unknown[owner])[piece]
+    touched, ex_p, ex_t = touched_cells(grid, n_lo[landed], n_hi[landed], owner[piece[landed]], s, grid_exit=grid_exit)
     may_fail |= ex_p | (ex_t if grid_exit == "fail" else False)
     return touched, ex_p, ex_t, may_fail, unknown, mine, asked
 
 
+def subdivide(table: ControlTable, level: int) -> tuple[ControlTable, IntArray]:
+    """The table on the grid with every cell split into 2^level × 2^level sub-cells, each with its cell's
+    steering bounds (sound: a sub-cell's states are its cell's), and the base cell of each sub-cell.
+
+    The sub-cells' edges are the cells' ends plus their widths times exact binary fractions, so the outer edges
+    and every base edge are kept exactly."""
+    grid = table.partition.grid
+    if level == 0:
+        return table, np.arange(grid.n_cells)
+    k = 1 << level
+    frac = np.arange(k) / k
+
+    def finer(e: Array) -> Array:
+        out = (e[:-1, None] + (e[1:] - e[:-1])[:, None] * frac[None, :]).ravel()
+        out[::k] = e[:-1]
+        return np.append(out, e[-1])
+
+    fine = Grid(finer(grid.p_edges), finer(grid.theta_edges))
+    ip, it = np.divmod(np.arange(fine.n_cells), fine.shape[1])
+    base = (ip // k) * grid.shape[1] + it // k
+    part = Partition.from_grid(fine)
+    return ControlTable(
+        part, table.phi_min[base], table.phi_max[base], table.gap_min[base], table.gap_max[base],
+        table.converged[base],
+    ), base  # fmt: skip
+
+
+def project(outcome: Outcome, base: IntArray, n_base: int, off_runway: BoolArray) -> Outcome:
+    """An `Outcome` on a subdivided grid (`subdivide`) read on the base grid: a cell is reached at step t when
+    one of its sub-cells is, safe when all of its sub-cells are; ``level`` is the deepest of its sub-cells'."""
+
+    def any_(x: BoolArray) -> BoolArray:
+        return np.bincount(base, weights=x, minlength=n_base) > 0
+
+    r1, r2 = outcome.p1, outcome.p2
+    safe = ~any_(~r1.safe)
+    p1r = p1.P1Result(safe, any_(r1.failing), off_runway.copy())
+    reach = np.stack([any_(r) for r in r2.reach])
+    p2r = p2.P2Result(reach, r2.converged_step, r2.left_grid, r2.reached_unknown)
+    level = np.full(n_base, -1, dtype=np.int64)
+    np.maximum.at(level, base, outcome.level)
+    return Outcome(outcome.edges, p1r, p2r, outcome.rounds, outcome.boxes, outcome.history, outcome.stopped,
+                   level, any_(outcome.may_fail))  # fmt: skip
+
+
 def refine_edges(
+    table: ControlTable,
+    bounds_fn: BoundsFn,
+    initial: BoolArray,
+    *,
+    graph_level: int = 0,
+    **kwargs,
+) -> Outcome:
+    """`refine_cells` on the graph whose nodes are the sub-cells of level ``graph_level`` (`subdivide`: each
+    with its cell's bounds, refined further by the network where it pays), read on the base grid (`project`).
+
+    Why: snapping a successor box to the cells it touches puts every state of those cells in the next set; on
+    a finer graph the sets carry the sub-cells actually reached, which the base grid's cells cannot say. The
+    initial sub-cells are those of the initial cells. ``graph_level = 0`` is `refine_cells` itself.
+    """
+    if graph_level == 0:
+        return refine_cells(table, bounds_fn, initial, **kwargs)
+    fine, base = subdivide(table, graph_level)
+    n = table.partition.n_cells
+    progress = kwargs.pop("progress", None)
+    out = refine_cells(fine, bounds_fn, np.asarray(initial)[base], progress=progress, base=base, **kwargs)
+    off = table.partition.off_runway()
+    return project(out, base, n, off)
+
+
+def refine_cells(
     table: ControlTable,
     bounds_fn: BoundsFn,
     initial: BoolArray,
@@ -361,6 +512,8 @@ def refine_edges(
     budget: float | None = None,
     clock: Callable[[], float] | None = None,
     progress: Callable[[dict], None] | None = None,
+    pieces: tuple[int, int] = (1, 1),
+    base: IntArray | None = None,
 ) -> Outcome:
     """Adaptive sub-cell / unrolled refinement of the successor graph until it settles or the budget is spent.
 
@@ -375,6 +528,8 @@ def refine_edges(
         budget: seconds (by ``clock``); a round takes only as many cells as the seconds per box measured so far
             say fit in what is left (the first round an eighth of ``batch``); None: no limit.
         progress: called with a dict of figures after every batch.
+        pieces: (heading, steering) pieces of the last step of every edge, the base edges' included
+            (`split_step`): a tighter snap at no network cost; (1, 1) starts from the paper's graph.
 
     Returns:
         The `Outcome`.
@@ -391,13 +546,13 @@ def refine_edges(
         clock = time.perf_counter
     start = clock()
     off = part.off_runway()
-    edges = base_edges(table, steps, grid_exit=grid_exit, margin=margin)
+    edges = base_edges(table, steps, grid_exit=grid_exit, margin=margin, pieces=pieces)
     base_unknown = edges.graph.unknown.copy()
     rows = edges.graph.matrix().tolil().rows
     unknown, ex_p, ex_t = base_unknown.copy(), edges.graph.exits_p.copy(), edges.graph.exits_theta.copy()
     may_fail, level = edges.may_fail.copy(), edges.level.copy()
     if steps == 1:
-        level[:] = 0  # level 0 of one-step edges is the paper's graph itself
+        level[:] = 0  # level 0 of one-step edges is the base graph itself
     settled = np.zeros(part.n_cells, dtype=bool)
     chains: dict = {}  # cell -> per step k, the (lo, hi) steering bounds of its sub-cells' k-th boxes
     r1, r2 = solve(edges, off, initial, max_steps=max_steps)
@@ -434,7 +589,16 @@ def refine_edges(
                 }
             began = clock()
             touched, e_p, e_t, fail, unk, mine, n = cell_edges(
-                grid, table, todo, new_level, steps, bounds_fn, parents=parents, grid_exit=grid_exit, margin=margin
+                grid,
+                table,
+                todo,
+                new_level,
+                steps,
+                bounds_fn,
+                parents=parents,
+                grid_exit=grid_exit,
+                margin=margin,
+                pieces=pieces,
             )
             spent += clock() - began
             asked += n
@@ -461,15 +625,24 @@ def refine_edges(
         edges = Edges(_graph(_from_rows(rows), unknown, ex_p, ex_t, grid_exit), may_fail.copy(), level.copy(), steps)
         r1, r2 = solve(edges, off, initial, max_steps=max_steps)
         rounds += 1
-        fixed = int(r2.reach[-1].sum()) if r2.converged_step >= 0 else -1
-        safe_on = int(r1.safe[~off].sum())
+        fixed, safe_on = _counts(r1, r2, off, base)
         history.append((fixed, safe_on, int(todo.size)))
         if progress is not None:
             progress(
                 dict(round=rounds, level=int(level[chosen].max()), cells=int(todo.size), changed=n_changed, boxes=asked,
                      p2_cells=fixed, p2_step=int(r2.converged_step), p1_safe=safe_on, seconds=clock() - start)
             )  # fmt: skip
-    return Outcome(edges, r1, r2, rounds, asked, history, stopped)
+    return Outcome(edges, r1, r2, rounds, asked, history, stopped, edges.level, edges.may_fail)
+
+
+def _counts(r1, r2, off: BoolArray, base: IntArray | None) -> tuple[int, int]:
+    """(P2 fixed-point cells or −1, P1 safe on-runway cells), on the base grid when ``base`` maps sub-cells."""
+    last, safe_on = r2.reach[-1], r1.safe & ~off
+    if base is not None:
+        n = int(base.max()) + 1
+        last = np.bincount(base, weights=last, minlength=n) > 0
+        safe_on = np.bincount(base, weights=~r1.safe | off, minlength=n) == 0
+    return (int(last.sum()) if r2.converged_step >= 0 else -1), int(safe_on.sum())
 
 
 def _boxes_per_cell(level: IntArray, steps: int) -> IntArray:
