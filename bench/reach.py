@@ -41,6 +41,18 @@ def synthetic(n: int, widen: float) -> ControlTable:
     return ControlTable(part, lo, hi, np.zeros(c), np.zeros(c), np.ones(c, dtype=bool))
 
 
+def read_table(path) -> ControlTable:
+    """The control table of a ``verigan bounds`` file, or of a ``verigan reach --network`` result (which keeps
+    the table it computed: ``phi_min``/``phi_max`` beside the grid's edges)."""
+    with np.load(path) as d:
+        if "settings" in d.files:
+            return load_bounds(path).table
+        grid = Grid(d["p_edges"], d["theta_edges"])
+        lo, hi = d["phi_min"].ravel(), d["phi_max"].ravel()
+    c = grid.n_cells
+    return ControlTable(Partition.from_grid(grid), lo, hi, np.full(c, np.nan), np.full(c, np.nan), np.zeros(c, bool))
+
+
 def best(f, repeat):
     times, out = [], None
     for _ in range(repeat):
@@ -59,22 +71,25 @@ def methods_bench(args) -> None:
     from pathlib import Path
 
     from verigan.cli._options import load_network
+    from verigan.optimize.search import Search
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
     from verigan.reach import multistep
 
     net = load_network(Path(args.network), "ignore", PUBLISHED_SCALE).then_affine(np.array([[-0.74, -0.44]]))
-    engine = dict(latent_bound=args.latent_bound, tol=args.tol, max_splits=args.max_splits)
-    sub_engine = dict(engine, tol=args.sub_tol or args.tol, max_splits=args.sub_max_splits or args.max_splits)
+    engine = Search(tol=args.tol, max_splits=args.max_splits)
+    sub_engine = engine.replace(tol=args.sub_tol or args.tol, max_splits=args.sub_max_splits or args.max_splits)
     tmp = Path(tempfile.mkdtemp(prefix="verigan-bench-reach-"))
     table_seconds = args.table_seconds
     if args.bounds:
-        table = load_bounds(args.bounds).table
+        table = read_table(args.bounds)
     else:
         grid = Grid(np.linspace(-11.0, 11.0, args.n + 1), np.linspace(-30.0, 30.0, args.n + 1))
         part = Partition.from_grid(grid)
         start = time.perf_counter()
-        with StoredBounds(net, {"bench": "table"}, engine, Store(tmp / "table"), workers=args.workers) as bf:
+        with StoredBounds(
+            net, {"bench": "table"}, engine, args.latent_bound, Store(tmp / "table"), workers=args.workers
+        ) as bf:
             lo, hi = bf(part.lower, part.upper)
         table_seconds = time.perf_counter() - start
         c = part.n_cells
@@ -84,6 +99,7 @@ def methods_bench(args) -> None:
     init = p2.initial_set(part, [-10.0, -10.0], [10.0, 10.0])
     print(f"table       {part.grid.shape[0]} x {part.grid.shape[1]}, {table_seconds:.0f} s (counted in every total)")
     print(f"engine      table {engine}, sub-cells and boxes {sub_engine}, workers {args.workers}")
+    print(f"graph       sub-cells 2^{args.graph_level} per side as nodes, steps in {args.pieces} pieces (not paper)")
     print(
         f"{'method':12s} {'P2 cells':>8s} {'step':>5s} {'P1 safe':>8s} {'boxes':>7s} {'refine s':>9s} {'total s':>8s}"
     )
@@ -96,10 +112,10 @@ def methods_bench(args) -> None:
             boxes = 0
         else:
             store = Store(tmp / name)
-            with StoredBounds(net, {"bench": name}, sub_engine, store, workers=args.workers) as bf:
+            with StoredBounds(net, {"bench": name}, sub_engine, args.latent_bound, store, workers=args.workers) as bf:
                 out = multistep.refine_edges(
                     table, bf, init, steps=steps, max_steps=args.max_steps, max_level=args.max_level,
-                    budget=args.budget, batch=args.batch,
+                    budget=args.budget, batch=args.batch, graph_level=args.graph_level, pieces=tuple(args.pieces),
                     progress=(lambda d: print("   ", d, flush=True)) if args.verbose else None,
                 )  # fmt: skip
             r1, r2, boxes = out.p1, out.p2, out.boxes
@@ -127,6 +143,8 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=None, help="seconds of refinement per method")
     ap.add_argument("--max-level", type=int, default=2)
     ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--graph-level", type=int, default=2, help="subcell/unrolled: sub-cell graph, 2^L per side")
+    ap.add_argument("--pieces", type=int, nargs=2, default=[2, 8], help="subcell/unrolled: heading, steering pieces")
     ap.add_argument("--latent-bound", type=float, default=0.8)
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--max-splits", type=int, default=1000)
@@ -139,7 +157,7 @@ def main(argv=None):
         methods_bench(args)
         return
 
-    table = load_bounds(args.bounds).table if args.bounds else synthetic(args.n, args.widen)
+    table = read_table(args.bounds) if args.bounds else synthetic(args.n, args.widen)
     part = table.partition
     shape = part.grid.shape
     c = part.n_cells

@@ -48,15 +48,25 @@ SUBSTEPS = 20
 
 def substep(p: Array, theta: Array, phi: Array) -> tuple[Array, Array]:
     """One Euler substep of dt = 0.05 s: p in m, θ and φ in degrees (broadcast); returns (p, θ)."""
-    p_next = p + SPEED * DT * np.sin(np.deg2rad(theta))
-    theta_next = theta + np.rad2deg(SPEED / WHEELBASE * DT * np.tan(np.deg2rad(phi)))
-    return p_next, theta_next
+    return _substep(p, theta, heading_increment(phi))
+
+
+def heading_increment(phi: Array) -> Array:
+    """The heading change of one substep under steering φ (degrees): rad2deg((v/L)·dt·tan φ)."""
+    return np.rad2deg(SPEED / WHEELBASE * DT * np.tan(np.deg2rad(phi)))
+
+
+def _substep(p: Array, theta: Array, increment: Array) -> tuple[Array, Array]:
+    return p + SPEED * DT * np.sin(np.deg2rad(theta)), theta + increment
 
 
 def control_step(p: Array, theta: Array, phi: Array) -> tuple[Array, Array]:
-    """One control step (1 s = 20 substeps) with steering φ (degrees) held; returns (p m, θ deg)."""
+    """One control step (1 s = 20 substeps) with steering φ (degrees) held; returns (p m, θ deg).
+
+    φ is held, so its heading increment is computed once (the same operations as `substep`, bit for bit)."""
+    increment = heading_increment(phi)
     for _ in range(SUBSTEPS):
-        p, theta = substep(p, theta, phi)
+        p, theta = _substep(p, theta, increment)
     return p, theta
 
 
@@ -120,10 +130,11 @@ def corner_step(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> t
     corner |θ| along the way (the rule is sound only while it stays below 90°, and |φ| < 90°)."""
     p_lo, t_lo = lower[:, 0], lower[:, 1]
     p_hi, t_hi = upper[:, 0], upper[:, 1]
+    inc_lo, inc_hi = heading_increment(phi_min), heading_increment(phi_max)
     worst = np.maximum(np.abs(t_lo), np.abs(t_hi))
     for _ in range(SUBSTEPS):
-        p_lo, t_lo = substep(p_lo, t_lo, phi_min)
-        p_hi, t_hi = substep(p_hi, t_hi, phi_max)
+        p_lo, t_lo = _substep(p_lo, t_lo, inc_lo)
+        p_hi, t_hi = _substep(p_hi, t_hi, inc_hi)
         worst = np.maximum(worst, np.maximum(np.abs(t_lo), np.abs(t_hi)))
     return (p_lo, t_lo), (p_hi, t_hi), worst
 
