@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from tests._milp import SOLVER_TOL, milp_maximum
+from verigan._errors import ProblemError
 from verigan.optimize import control_bounds
 from verigan.reach import multistep, p1, p2
 from verigan.reach.cells import ControlTable, Grid, Partition
@@ -259,3 +260,10 @@ def test_the_budget_stops_refinement_and_what_was_refined_is_kept():
     assert part.stopped == "budget" and 0 < part.rounds < full.rounds
     base = multistep.solve(multistep.base_edges(t, 2), t.partition.off_runway(), init, max_steps=50)
     assert part.p2.reach[-1].sum() <= base[1].reach[-1].sum() and part.p1.safe.sum() >= base[0].safe.sum()
+
+
+def test_too_many_unrolled_edges_are_refused_before_they_are_built():
+    g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
+    fine, _ = multistep.subdivide(linear_table(g, widen=2.0), 2)
+    with pytest.raises(ProblemError, match="8-step edges over 4096 cells would hold about"):
+        multistep.base_edges(fine, 8)

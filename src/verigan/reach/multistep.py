@@ -56,6 +56,9 @@ INTERMEDIATE_MARGIN = 1e-9
 """Outward widening (m, degrees) of every intermediate box before its steering bounds are computed: covers the
 difference between the floating-point corner trajectories and exact arithmetic (tens of ulps) many times."""
 
+MAX_EDGES = 2e8
+"""Most successors an m-step graph may hold (about 16 bytes each while it is built)."""
+
 BoundsFn = Callable[[Array, Array], tuple[Array, Array]]
 
 
@@ -305,6 +308,14 @@ def base_edges(
     else:
         one = split_graph(table, pieces, grid_exit=grid_exit, margin=margin)
     adjacency = one.matrix().astype(np.int64)
+    n = max(one.n_cells, 1)
+    expected = one.n_edges * (one.n_edges / n) ** (steps - 1)
+    if expected > MAX_EDGES:
+        raise ProblemError(
+            f"{steps}-step edges over {one.n_cells} cells would hold about {expected:.2g} successors "
+            f"(more than {MAX_EDGES:.0e})",
+            hint="lower the sub-cell graph level (graph_level) or the steps per edge",
+        )
     fail = p1.failure_sources(one, table.partition.off_runway())
     unknown, ex_p, ex_t = one.unknown.copy(), one.exits_p.copy(), one.exits_theta.copy()
     reach = adjacency
