@@ -267,3 +267,22 @@ def test_too_many_unrolled_edges_are_refused_before_they_are_built():
     fine, _ = multistep.subdivide(linear_table(g, widen=2.0), 2)
     with pytest.raises(ProblemError, match="8-step edges over 4096 cells would hold about"):
         multistep.base_edges(fine, 8)
+
+
+def test_the_automatic_graph_level_is_the_finest_whose_edges_fit(monkeypatch):
+    g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
+    t = linear_table(g, widen=2.0)
+    init = p2.initial_set(t.partition, [-10.0, -10.0], [10.0, 10.0])
+    fits = {}
+    for level in (2, 1, 0):
+        one = multistep.base_edges(multistep.subdivide(t, level)[0], 1).graph
+        fits[level] = one.n_edges * (one.n_edges / one.n_cells) ** 2
+    limit = (fits[1] + fits[2]) / 2  # level 2's three-step edges do not fit, level 1's do
+    monkeypatch.setattr(multistep, "MAX_EDGES", limit)
+    out = multistep.refine_edges(t, _law(2.0), init, steps=3, budget=0.0, graph_level=None)
+    assert out.graph_level == 1
+    same = multistep.refine_edges(t, _law(2.0), init, steps=3, budget=0.0, graph_level=1)
+    assert np.array_equal(out.p2.reach, same.p2.reach) and np.array_equal(out.p1.safe, same.p1.safe)
+    with pytest.raises(ProblemError, match="3-step edges"):
+        multistep.refine_edges(t, _law(2.0), init, steps=3, budget=0.0, graph_level=2)
+    assert multistep.refine_edges(t, _law(2.0), init, steps=1, budget=0.0, graph_level=None).graph_level == 2

@@ -35,6 +35,7 @@ module stays free of it. A state leaves the runway when |p| > 10 m.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -59,7 +60,14 @@ difference between the floating-point corner trajectories and exact arithmetic (
 MAX_EDGES = 2e8
 """Most successors an m-step graph may hold (about 16 bytes each while it is built)."""
 
+AUTO_GRAPH_LEVEL = 2
+"""The finest sub-cell graph `refine_edges` tries when not told (4 × 4 nodes per cell)."""
+
 BoundsFn = Callable[[Array, Array], tuple[Array, Array]]
+
+
+class TooManyEdges(ProblemError):
+    """An m-step graph would hold more than `MAX_EDGES` successors."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +103,7 @@ class Outcome:
         stopped: why the refinement stopped: "settled" (nothing left to refine) or "budget".
         level: (C,) the deepest refinement level per cell of the base grid (−1: the composed base graph);
         may_fail: (C,) some state of the cell may fail within an edge (`Edges.may_fail`), on the base grid.
+        graph_level: the graph's nodes were sub-cells 2^graph_level per side (`refine_edges`).
     """
 
     edges: Edges
@@ -106,6 +115,7 @@ class Outcome:
     stopped: str = "settled"
     level: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     may_fail: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    graph_level: int = 0
 
 
 def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[Array, Array, BoolArray]:
@@ -311,7 +321,7 @@ def base_edges(
     n = max(one.n_cells, 1)
     expected = one.n_edges * (one.n_edges / n) ** (steps - 1)
     if expected > MAX_EDGES:
-        raise ProblemError(
+        raise TooManyEdges(
             f"{steps}-step edges over {one.n_cells} cells would hold about {expected:.2g} successors "
             f"(more than {MAX_EDGES:.0e})",
             hint="lower the sub-cell graph level (graph_level) or the steps per edge",
@@ -489,7 +499,7 @@ def refine_edges(
     bounds_fn: BoundsFn,
     initial: BoolArray,
     *,
-    graph_level: int = 0,
+    graph_level: int | None = 0,
     **kwargs,
 ) -> Outcome:
     """`refine_cells` on the graph whose nodes are the sub-cells of level ``graph_level`` (`subdivide`: each
@@ -497,16 +507,26 @@ def refine_edges(
 
     Why: snapping a successor box to the cells it touches puts every state of those cells in the next set; on
     a finer graph the sets carry the sub-cells actually reached, which the base grid's cells cannot say. The
-    initial sub-cells are those of the initial cells. ``graph_level = 0`` is `refine_cells` itself.
+    initial sub-cells are those of the initial cells. ``graph_level = 0`` is `refine_cells` itself; None takes
+    the finest level up to `AUTO_GRAPH_LEVEL` whose edges fit (`MAX_EDGES`), which `Outcome.graph_level` says.
     """
-    if graph_level == 0:
+    levels = [graph_level] if graph_level is not None else list(range(AUTO_GRAPH_LEVEL, -1, -1))
+    for level in levels:
+        try:
+            return _on_level(table, bounds_fn, initial, level, **kwargs)
+        except TooManyEdges:
+            if level == levels[-1]:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _on_level(table: ControlTable, bounds_fn: BoundsFn, initial: BoolArray, level: int, **kwargs) -> Outcome:
+    if level == 0:
         return refine_cells(table, bounds_fn, initial, **kwargs)
-    fine, base = subdivide(table, graph_level)
-    n = table.partition.n_cells
-    progress = kwargs.pop("progress", None)
-    out = refine_cells(fine, bounds_fn, np.asarray(initial)[base], progress=progress, base=base, **kwargs)
-    off = table.partition.off_runway()
-    return project(out, base, n, off)
+    fine, base = subdivide(table, level)
+    out = refine_cells(fine, bounds_fn, np.asarray(initial)[base], base=base, **kwargs)
+    return dataclasses.replace(project(out, base, table.partition.n_cells, table.partition.off_runway()),
+                               graph_level=level)  # fmt: skip
 
 
 def refine_cells(
