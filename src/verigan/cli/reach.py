@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -32,7 +33,8 @@ from verigan.cli._options import (
     write_npz,
 )
 from verigan.optimize.search import Search
-from verigan.pipeline.problem import PAPER_COEFFS, embedded_problem
+from verigan.pipeline.problem import PAPER_COEFFS, NetworkSource, Problem, ReachSettings, embedded_problem
+from verigan.pipeline.reach_stage import reachability, refined_reachability
 
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 
@@ -275,6 +277,29 @@ def cli(
     require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound)
     if (refine or network_path is not None) and not latent_bound > 0:
         raise InputError(f"--network needs --latent-bound > 0, got {latent_bound}")
+    sub = {k: v for k, v in {"tol": sub_tol, "max_splits": sub_max_splits}.items() if v is not None}
+    reach = ReachSettings(
+        method, steps_per_edge, math.inf if budget is None else budget, max_level, batch=batch, margin=margin,
+        search=search.replace(**sub) if sub else None,
+    )  # fmt: skip
+    problem = dataclasses.replace(
+        TAXI,
+        source="verigan reach",
+        name="verigan reach",
+        generator=None,
+        controller=None,
+        network=None if network_path is None else NetworkSource(str(network_path), nnet_normalization, input_scale),
+        coeffs=tuple(coeffs),
+        latent_bound=latent_bound,
+        state_lower=(p_range[0], theta_range[0]),
+        state_upper=(p_range[1], theta_range[1]),
+        grid=TAXI.grid if grid_shape is None else tuple(grid_shape),
+        initial_lower=(init_p[0], init_theta[0]),
+        initial_upper=(init_p[1], init_theta[1]),
+        max_steps=max_steps,
+        settings=dataclasses.replace(TAXI.settings, search=search, grid_exit=grid_exit),
+        reach=reach,
+    )
     bounds_fn = net = None
     if network_path is not None and (refine or method != "paper" or bounds_path is None):
         net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
@@ -284,46 +309,39 @@ def cli(
             store_dir or out.with_name(f"{out.stem}_store"),
         )  # fmt: skip
     try:
-        _reach(locals())
+        _reach(problem, bounds_path, bounds_fn, net, out, budget, refine, max_cells, figures)
     finally:
         if bounds_fn is not None:
             bounds_fn.close()
 
 
-def _reach(a: dict) -> None:
-    """The body of `cli` (its arguments by name), so that the worker pool is always closed."""
-    from verigan.reach import analysis, p2
-    from verigan.reach.cells import load_bounds
+def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, refine, max_cells, figures) -> None:
+    """The body of `cli`, so that the worker pool is always closed: the table, `reach_stage.reachability` (and
+    `reach_stage.refined_reachability`), the report lines, ``--out`` and the figures."""
+    from verigan.reach import analysis
+    from verigan.reach.cells import Grid, load_bounds
 
-    bounds_path, network_path, bounds_fn, method, out = (
-        a["bounds_path"], a["network_path"], a["bounds_fn"], a["method"], a["out"]
-    )  # fmt: skip
-    init_p, init_theta, grid_exit, margin, max_steps = (
-        a["init_p"], a["init_theta"], a["grid_exit"], a["margin"], a["max_steps"]
-    )  # fmt: skip
+    network_path = None if problem.network is None else Path(problem.network.file)
     if bounds_path is not None:
         bounds = load_bounds(bounds_path)
         grid, table = bounds.grid, bounds.table
     else:
-        grid, table = _table_from_network(bounds_fn, a["grid_shape"], a["p_range"], a["theta_range"])
-    part = table.partition
+        grid, table = _table_from_network(bounds_fn, Grid(*problem.edges()))
     (p_lo, t_lo), (p_hi, t_hi) = grid.domain
-    if init_p[1] < p_lo or init_p[0] > p_hi or init_theta[1] < t_lo or init_theta[0] > t_hi:
+    (ip0, it0), (ip1, it1) = problem.initial_lower, problem.initial_upper
+    if ip1 < p_lo or ip0 > p_hi or it1 < t_lo or it0 > t_hi:
         raise InputError(
-            f"--init-p {init_p[0]:g} {init_p[1]:g} --init-theta {init_theta[0]:g} {init_theta[1]:g}: "
+            f"--init-p {ip0:g} {ip1:g} --init-theta {it0:g} {it1:g}: "
             f"the initial region lies outside the grid of {bounds_path} "
             f"(p ∈ [{p_lo:g}, {p_hi:g}] m, θ ∈ [{t_lo:g}, {t_hi:g}]°)"
         )
+    grid_exit, max_steps, margin = problem.settings.grid_exit, problem.max_steps, problem.reach.margin
     start = time.perf_counter()
-    graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
-    initial_lower, initial_upper = (init_p[0], init_theta[0]), (init_p[1], init_theta[1])
-    reached = analysis.solve(
-        graph, part, part.off_runway(), initial_lower, initial_upper, max_steps=max_steps, unusable=unusable
-    )
-    r1, r2 = reached.p1, reached.p2
-    init = p2.initial_set(part, initial_lower, initial_upper, grid_exit=grid_exit)
+    reached = reachability(problem, table)
     seconds = time.perf_counter() - start
-    results = analysis.reach_arrays(reached, grid, initial_lower, initial_upper, max_steps=max_steps, margin=margin)
+    graph, unusable, r1, r2 = reached["graph"], reached["unusable"], reached["p1"], reached["p2"]
+    init = (problem.initial_lower, problem.initial_upper)
+    results = analysis.reach_arrays(reached["result"], grid, *init, max_steps=max_steps, margin=margin)
     if bounds_path is not None:
         results["bounds_file"] = np.str_(str(bounds_path))
         results["bounds_sha256"] = np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest())
@@ -361,29 +379,13 @@ def _reach(a: dict) -> None:
         click.echo(
             f"note: the reachable sets reach cells without bounds from step {int(np.argmax(r2.reached_unknown))}"
         )
-    if method != "paper":
-        results.update(_multistep(a, table, init, results))
-
-    refine, latent_bound, search, max_cells = a["refine"], a["latent_bound"], a["search"], a["max_cells"]
+    if problem.reach.method != "paper":
+        results.update(_multistep(problem, table, reached, results, bounds_fn, budget))
     if refine:
-        results.update(
-            _refine(
-                table,
-                r1,
-                refine,
-                a["net"],
-                network_path,
-                latent_bound,
-                search,
-                max_cells,
-                grid_exit,
-                margin,
-            )
-        )
-
+        results.update(_refine(problem, table, r1, refine, net, network_path, max_cells))
     write_npz(out, results)
     click.echo(f"wrote {out}")
-    if a["figures"]:
+    if figures:
         _figures(out, results)
 
 
@@ -403,12 +405,10 @@ def _stored_bounds(
     return StoredBounds(net, identity, search, latent_bound, Store(store_dir), workers=workers)
 
 
-def _table_from_network(bounds_fn, grid_shape, p_range, theta_range):
+def _table_from_network(bounds_fn, grid):
     """The per-cell control table of the grid, from the network (stored; a rerun finds finished chunks)."""
-    from verigan.reach.cells import ControlTable, Grid, Partition
+    from verigan.reach.cells import ControlTable, Partition
 
-    n_p, n_t = grid_shape
-    grid = Grid(np.linspace(p_range[0], p_range[1], n_p + 1), np.linspace(theta_range[0], theta_range[1], n_t + 1))
     part = Partition.from_grid(grid)
     start = time.perf_counter()
     phi_min, phi_max = _with_bar(bounds_fn, "bounds", part.n_cells, part.lower, part.upper)
@@ -434,18 +434,11 @@ def _with_bar(bounds_fn, label, total, lower, upper):
             bounds_fn.progress = None
 
 
-def _multistep(a: dict, table, init, paper: dict) -> dict:
-    """``--method subcell|unrolled``: `verigan.reach.multistep.refine_edges`, its figures beside the paper's."""
-    from verigan.reach import multistep
-
-    method, steps, bounds_fn = a["method"], a["steps_per_edge"], a["bounds_fn"]
-    grid = table.partition.grid
+def _multistep(problem: Problem, table, paper_reach: dict, paper: dict, bounds_fn, budget) -> dict:
+    """``--method subcell|unrolled``: `reach_stage.refined_reachability`, its arrays beside the paper's."""
+    method, steps, max_steps = problem.reach.method, problem.reach.steps_per_edge, problem.max_steps
     on = ~paper["off_runway"].ravel()
     paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
-    start = time.perf_counter()
-    table_search = bounds_fn.search
-    sub = {"tol": a["sub_tol"], "max_splits": a["sub_max_splits"]}
-    bounds_fn.search = table_search.replace(**{k: v for k, v in sub.items() if v is not None})
 
     def progress(d):
         click.echo(
@@ -454,15 +447,11 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
             err=True,
         )
 
-    from verigan.reach.analysis import usable
-
-    out = multistep.refine_edges(
-        usable(table)[0], bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
-        grid_exit=a["grid_exit"], margin=a["margin"], batch=a["batch"], budget=a["budget"], progress=progress,
-    )  # fmt: skip
-    seconds = time.perf_counter() - start
+    table_search = bounds_fn.search
+    refined = refined_reachability(problem, table, paper_reach, bounds_fn, progress)
+    out, seconds = refined["outcome"], refined["seconds"]
     r1, r2 = out.p1, out.p2
-    shape = grid.shape
+    shape = table.partition.grid.shape
     times = steps * np.arange(r2.reach.shape[0], dtype=np.int64)
     conv = int(times[r2.converged_step]) if r2.converged_step >= 0 else -1
     edge = f"{steps}-step edges" if steps > 1 else "one-step edges"
@@ -476,7 +465,7 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
             f"({int(r2.reach[-1].sum())} cells; paper {paper_fixed})"
         )
     else:
-        click.echo(f"{method:11s} P2 over {edge}: not converged within {a['max_steps']} control steps")
+        click.echo(f"{method:11s} P2 over {edge}: not converged within {max_steps} control steps")
     click.echo(
         f"{method:11s} {out.rounds} rounds, {out.boxes} boxes bounded ({bounds_fn.computed} computed, "
         f"{bounds_fn.found} stored), stopped: {out.stopped}  [{seconds:.1f} s]"
@@ -502,8 +491,8 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
         refine_boxes=np.int64(out.boxes),
         refine_stopped=np.str_(out.stopped),
         refine_seconds=np.float64(seconds),
-        budget=np.float64(np.nan if a["budget"] is None else a["budget"]),
-        max_level=np.int64(a["max_level"]),
+        budget=np.float64(np.nan if budget is None else budget),
+        max_level=np.int64(problem.reach.max_level),
         engine=np.str_(
             json.dumps(
                 {
@@ -544,22 +533,13 @@ def _figures(out: Path, results: dict) -> None:
         click.echo(f"wrote {out.with_name(f'{out.stem}_{name}')}.png/.pdf")
 
 
-def _refine(
-    table,
-    r1,
-    rounds,
-    net,
-    network_path,
-    latent_bound,
-    search,
-    max_cells,
-    grid_exit,
-    margin,
-) -> dict:
+def _refine(problem: Problem, table, r1, rounds, net, network_path, max_cells) -> dict:
     """``--refine N``: N rounds of `verigan.reach.refine.refine_round` with the control network ``net``, P1
-    after each; timings and shares."""
+    after each (failure: not inside the problem's safe box); timings and shares."""
     from verigan.reach import analysis, p1, refine
 
+    search, latent_bound = problem.settings.search, problem.latent_bound
+    grid_exit, margin = problem.settings.grid_exit, problem.reach.margin
     safe = r1.safe
     shares = [refine.safe_area_share(table.partition, safe)]
     seconds, verified, cells = [], [], [table.partition.n_cells]
@@ -582,7 +562,7 @@ def _refine(
             break
         table = step.table
         graph, _ = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
-        safe = p1.solve(graph, table.partition.off_runway()).safe
+        safe = p1.solve(graph, table.partition.failure(problem.safe_lower, problem.safe_upper)).safe
         shares.append(refine.safe_area_share(table.partition, safe))
         seconds.append(elapsed)
         verified.append(step.verified)
@@ -602,7 +582,7 @@ def _refine(
         refined_phi_min=table.phi_min,
         refined_phi_max=table.phi_max,
         refined_safe=safe,
-        refined_off_runway=part.off_runway(),
+        refined_off_runway=part.failure(problem.safe_lower, problem.safe_upper),
         refine_safe_share=np.array(shares),
         refine_seconds=np.array(seconds),
         refine_verified=np.array(verified, dtype=np.int64),

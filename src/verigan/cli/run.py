@@ -110,7 +110,9 @@ def cli(
             raise InputError(f"--steps-per-edge {steps}: only --method unrolled takes more than one step")
         if m != "paper" and not problem.taxi:
             raise InputError(f"--method {m}: needs the taxi dynamics (it carries boxes through its steps)")
-        fields["reach"] = pb.ReachSettings(m, steps, rs.budget if budget is None else budget, rs.max_level)
+        fields["reach"] = dataclasses.replace(
+            rs, method=m, steps_per_edge=steps, budget=rs.budget if budget is None else budget
+        )
     problem = dataclasses.replace(problem, **fields)
 
     click.echo(

@@ -130,13 +130,18 @@ class ReachSettings:
     """How the successor graph is built: the paper's, or refined with the network (`verigan.reach.multistep`).
 
     ``steps_per_edge`` control steps per edge (unrolled only), ``budget`` seconds of refinement after which no
-    new batch of cells starts, ``max_level`` the finest sub-cells (2^max_level per side).
+    new batch of cells starts, ``max_level`` the finest sub-cells (2^max_level per side), ``batch`` cells refined
+    per round, ``search`` the branch and bound of the sub-cells and carried boxes (None: the table's).
+    ``margin`` widens every successor box outward (m, degrees; 0 is the paper's rule), for every method.
     """
 
     method: str = "paper"
     steps_per_edge: int = 1
     budget: float = math.inf
     max_level: int = 2
+    batch: int = 256
+    margin: float = 0.0
+    search: Search | None = None
 
 
 @dataclass(frozen=True)

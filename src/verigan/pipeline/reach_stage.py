@@ -14,15 +14,16 @@ from verigan.pipeline.store import write_npz_atomic
 
 
 def reachability(problem: Problem, table) -> dict:
-    """P1 and P2 from a control table (`verigan.reach.analysis`, as `verigan reach`); the dynamics is the taxi
-    model or the problem's own function."""
+    """P1 and P2 from a control table (`verigan.reach.analysis`, ``verigan run`` and ``verigan reach`` alike): the
+    failure cells are those not inside the problem's safe box; the dynamics is the taxi model or the problem's
+    own function."""
     from verigan.reach import analysis, successors
 
     part = table.partition
     grid_exit = problem.settings.grid_exit
     unusable = None
     if problem.taxi:
-        graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit)
+        graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit, margin=problem.reach.margin)
     else:
         lo, hi = user_successor_boxes(problem, part.lower, part.upper, table.phi_min, table.phi_max)
         graph = successors.successor_graph(part, lo, hi, grid_exit=grid_exit)
@@ -34,24 +35,29 @@ def reachability(problem: Problem, table) -> dict:
     return {"graph": r.graph, "p1": r.p1, "p2": r.p2, "failure": r.failure, "unusable": r.unusable, "result": r}
 
 
-def refined_reachability(problem: Problem, table, paper: dict, control, store, bounds_key, workers, progress) -> dict:
-    """P1 and P2 by `verigan.reach.multistep` (``problem.reach``): sub-cell or unrolled edges refined with the
-    network; the paper's verdicts stay beside them (``paper``) for the report's comparison."""
-    from verigan.pipeline.box_bounds import StoredBounds
+def refined_reachability(problem: Problem, table, paper: dict, bounds_fn, progress=None) -> dict:
+    """P1 and P2 by `verigan.reach.multistep.refine_edges` as ``problem.reach`` says (the one caller of it):
+    sub-cell or unrolled edges refined with the network; the paper's verdicts stay beside them (``paper``).
+
+    ``bounds_fn`` is a `verigan.pipeline.box_bounds.StoredBounds` of the control network; the refinement asks it
+    with ``problem.reach.search`` (the table's search when None). ``progress`` gets refine_edges' dict per round.
+    """
+    import time
+
     from verigan.reach import multistep, p2
 
     rs, s = problem.reach, problem.settings
     steps = rs.steps_per_edge if rs.method == "unrolled" else 1
     usable, _ = usable_table(table)
     init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
-    bounds = StoredBounds(control, {"bounds_key": bounds_key}, s.search, problem.latent_bound, store, workers=workers)
-    with bounds as bounds_fn:
-        out = multistep.refine_edges(
-            usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
-            grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget,
-            progress=lambda d: progress("refine", d["round"], d["round"] + 1),
-        )  # fmt: skip
-        boxes = {"computed": bounds_fn.computed, "stored": bounds_fn.found}
+    bounds_fn.search = s.search if rs.search is None else rs.search
+    computed, start = bounds_fn.computed, time.perf_counter()
+    out = multistep.refine_edges(
+        usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
+        grid_exit=s.grid_exit, margin=rs.margin, batch=rs.batch, budget=None if math.isinf(rs.budget) else rs.budget,
+        progress=progress,
+    )  # fmt: skip
+    seconds = time.perf_counter() - start
     safe_on = paper["p1"].safe[~paper["failure"]]
     return {
         **paper,
@@ -59,10 +65,12 @@ def refined_reachability(problem: Problem, table, paper: dict, control, store, b
         "p1": out.p1,
         "p2": out.p2,
         "paper": {"p1": paper["p1"], "p2": paper["p2"]},
+        "outcome": out,
+        "seconds": seconds,
         "refinement": {
             "rounds": out.rounds,
             "boxes": out.boxes,
-            "boxes_computed": boxes["computed"],
+            "boxes_computed": bounds_fn.computed - computed,
             "stopped": out.stopped,
             "paper_p1_safe_cells": int(safe_on.sum()),
             "paper_p2_final_cells": int(paper["p2"].reach[-1].sum()),
@@ -112,5 +120,7 @@ def save_reach(path, problem: Problem, result) -> None:
     from verigan.reach.cells import Grid
 
     init = (problem.initial_lower, problem.initial_upper)
-    arrays = reach_arrays(result, Grid(*problem.edges()), *init, max_steps=problem.max_steps, margin=0.0)
+    arrays = reach_arrays(
+        result, Grid(*problem.edges()), *init, max_steps=problem.max_steps, margin=problem.reach.margin
+    )
     write_npz_atomic(path, arrays)

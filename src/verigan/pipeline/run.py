@@ -68,13 +68,19 @@ def run(
     save_bounds(bounds_path, problem, bounds)
 
     start = time.perf_counter()
+    s = problem.settings
     reach = reachability(problem, table)
     reach_path = out / "reach.npz"
     save_reach(reach_path, problem, reach["result"])
     if problem.reach.method != "paper":
-        reach = refined_reachability(problem, table, reach, nets.control, store, bounds.key, workers, progress)
+        from verigan.pipeline.box_bounds import StoredBounds
+
+        identity = {"bounds_key": bounds.key}
+        with StoredBounds(nets.control, identity, s.search, problem.latent_bound, store, workers=workers) as boxes:
+            reach = refined_reachability(
+                problem, table, reach, boxes, progress=lambda d: progress("refine", d["round"], d["round"] + 1)
+            )
     timings["reach"] = time.perf_counter() - start
-    s = problem.settings
 
     recall = None
     skipped = {}
