@@ -339,9 +339,9 @@ def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, ref
     start = time.perf_counter()
     reached = reachability(problem, table)
     seconds = time.perf_counter() - start
-    graph, unusable, r1, r2 = reached["graph"], reached["unusable"], reached["p1"], reached["p2"]
+    graph, unusable, r1, r2 = reached.graph, reached.unusable, reached.p1, reached.p2
     init = (problem.initial_lower, problem.initial_upper)
-    results = analysis.reach_arrays(reached["result"], grid, *init, max_steps=max_steps, margin=margin)
+    results = analysis.reach_arrays(reached, grid, *init, max_steps=max_steps, margin=margin)
     if bounds_path is not None:
         results["bounds_file"] = np.str_(str(bounds_path))
         results["bounds_sha256"] = np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest())
@@ -380,7 +380,7 @@ def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, ref
             f"note: the reachable sets reach cells without bounds from step {int(np.argmax(r2.reached_unknown))}"
         )
     if problem.reach.method != "paper":
-        results.update(_multistep(problem, table, reached, results, bounds_fn, budget))
+        results.update(_multistep(problem, table, reached, bounds_fn, budget))
     if refine:
         results.update(_refine(problem, table, r1, refine, net, network_path, max_cells))
     write_npz(out, results)
@@ -434,11 +434,11 @@ def _with_bar(bounds_fn, label, total, lower, upper):
             bounds_fn.progress = None
 
 
-def _multistep(problem: Problem, table, paper_reach: dict, paper: dict, bounds_fn, budget) -> dict:
-    """``--method subcell|unrolled``: `reach_stage.refined_reachability`, its arrays beside the paper's."""
+def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:
+    """``--method subcell|unrolled``: `reach_stage.refined_reachability`; its arrays, the paper's beside them."""
+    from verigan.reach.analysis import reach_arrays
+
     method, steps, max_steps = problem.reach.method, problem.reach.steps_per_edge, problem.max_steps
-    on = ~paper["off_runway"].ravel()
-    paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
 
     def progress(d):
         click.echo(
@@ -448,60 +448,39 @@ def _multistep(problem: Problem, table, paper_reach: dict, paper: dict, bounds_f
         )
 
     table_search = bounds_fn.search
-    refined = refined_reachability(problem, table, paper_reach, bounds_fn, progress)
-    out, seconds = refined["outcome"], refined["seconds"]
-    r1, r2 = out.p1, out.p2
-    shape = table.partition.grid.shape
-    times = steps * np.arange(r2.reach.shape[0], dtype=np.int64)
-    conv = int(times[r2.converged_step]) if r2.converged_step >= 0 else -1
+    refined = refined_reachability(problem, table, paper, bounds_fn, progress)
+    init = (problem.initial_lower, problem.initial_upper)
+    results = reach_arrays(refined, table.partition.grid, *init, max_steps=max_steps, margin=problem.reach.margin)
+    r1, r2, out = refined.p1, refined.p2, refined.outcome
+    on = ~paper.failure
     edge = f"{steps}-step edges" if steps > 1 else "one-step edges"
     click.echo(
         f"{method:11s} P1 {int(r1.safe[on].sum())} of {int(on.sum())} on-runway cells certified safe "
-        f"({100 * r1.safe[on].mean():.1f}%; paper {int(paper['safe'].ravel()[on].sum())})"
+        f"({100 * r1.safe[on].mean():.1f}%; paper {int(paper.p1.safe[on].sum())})"
     )
     if r2.converged_step >= 0:
+        paper_fixed = int(paper.p2.reach[-1].sum()) if paper.p2.converged_step >= 0 else -1
         click.echo(
-            f"{method:11s} P2 fixed point over {edge}: converged at control step {conv} "
+            f"{method:11s} P2 fixed point over {edge}: converged at control step {int(results['converged_step'])} "
             f"({int(r2.reach[-1].sum())} cells; paper {paper_fixed})"
         )
     else:
         click.echo(f"{method:11s} P2 over {edge}: not converged within {max_steps} control steps")
     click.echo(
         f"{method:11s} {out.rounds} rounds, {out.boxes} boxes bounded ({bounds_fn.computed} computed, "
-        f"{bounds_fn.found} stored), stopped: {out.stopped}  [{seconds:.1f} s]"
+        f"{bounds_fn.found} stored), stopped: {out.stopped}  [{refined.seconds:.1f} s]"
     )
-    return dict(
-        paper_safe=paper["safe"],
-        paper_reach=paper["reach"],
-        paper_converged_step=paper["converged_step"],
-        safe=r1.safe.reshape(shape),
-        failing=r1.failing.reshape(shape),
-        reach=r2.reach.reshape((-1, *shape)),
-        times=times,
-        converged_step=np.int64(conv),
-        converged_edge=np.int64(r2.converged_step),
-        left_grid=r2.left_grid,
-        reached_unknown=r2.reached_unknown,
-        method=np.str_(method),
-        steps_per_edge=np.int64(steps),
-        level=out.edges.level.reshape(shape),
-        may_fail=out.edges.may_fail.reshape(shape),
-        refine_history=np.array(out.history, dtype=np.int64).reshape(-1, 3),
-        refine_rounds=np.int64(out.rounds),
-        refine_boxes=np.int64(out.boxes),
-        refine_stopped=np.str_(out.stopped),
-        refine_seconds=np.float64(seconds),
-        budget=np.float64(np.nan if budget is None else budget),
-        max_level=np.int64(problem.reach.max_level),
-        engine=np.str_(
-            json.dumps(
-                {
-                    "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
-                    "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
-                }
-            )
-        ),
-    )
+    engine = {
+        "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
+        "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
+    }
+    budget = np.float64(np.nan if budget is None else budget)
+    return {
+        **results,
+        "budget": budget,
+        "max_level": np.int64(problem.reach.max_level),
+        "engine": np.str_(json.dumps(engine)),
+    }
 
 
 def _figures(out: Path, results: dict) -> None:

@@ -11,9 +11,10 @@ import numpy as np
 from verigan._errors import ProblemError, VeriganError
 from verigan.pipeline.problem import Problem, load_dynamics
 from verigan.pipeline.store import write_npz_atomic
+from verigan.reach.analysis import ReachResult, RefinedReach
 
 
-def reachability(problem: Problem, table) -> dict:
+def reachability(problem: Problem, table) -> ReachResult:
     """P1 and P2 from a control table (`verigan.reach.analysis`, ``verigan run`` and ``verigan reach`` alike): the
     failure cells are those not inside the problem's safe box; the dynamics is the taxi model or the problem's
     own function."""
@@ -28,14 +29,13 @@ def reachability(problem: Problem, table) -> dict:
         lo, hi = user_successor_boxes(problem, part.lower, part.upper, table.phi_min, table.phi_max)
         graph = successors.successor_graph(part, lo, hi, grid_exit=grid_exit)
     failure = part.failure(problem.safe_lower, problem.safe_upper)
-    r = analysis.solve(
+    return analysis.solve(
         graph, part, failure, problem.initial_lower, problem.initial_upper, max_steps=problem.max_steps,
         unusable=unusable,
     )  # fmt: skip
-    return {"graph": r.graph, "p1": r.p1, "p2": r.p2, "failure": r.failure, "unusable": r.unusable, "result": r}
 
 
-def refined_reachability(problem: Problem, table, paper: dict, bounds_fn, progress=None) -> dict:
+def refined_reachability(problem: Problem, table, paper: ReachResult, bounds_fn, progress=None) -> RefinedReach:
     """P1 and P2 by `verigan.reach.multistep.refine_edges` as ``problem.reach`` says (the one caller of it):
     sub-cell or unrolled edges refined with the network; the paper's verdicts stay beside them (``paper``).
 
@@ -58,25 +58,10 @@ def refined_reachability(problem: Problem, table, paper: dict, bounds_fn, progre
         progress=progress,
     )  # fmt: skip
     seconds = time.perf_counter() - start
-    safe_on = paper["p1"].safe[~paper["failure"]]
-    return {
-        **paper,
-        "graph": out.edges.graph,
-        "p1": out.p1,
-        "p2": out.p2,
-        "paper": {"p1": paper["p1"], "p2": paper["p2"]},
-        "outcome": out,
-        "seconds": seconds,
-        "refinement": {
-            "rounds": out.rounds,
-            "boxes": out.boxes,
-            "boxes_computed": bounds_fn.computed - computed,
-            "stopped": out.stopped,
-            "paper_p1_safe_cells": int(safe_on.sum()),
-            "paper_p2_final_cells": int(paper["p2"].reach[-1].sum()),
-            "paper_p2_converged_step": int(paper["p2"].converged_step),
-        },
-    }
+    return RefinedReach(
+        out.edges.graph, out.p1, out.p2, paper.failure, paper.unusable, paper, out, rs.method, steps,
+        bounds_fn.computed - computed, seconds,
+    )  # fmt: skip
 
 
 def usable_table(table):
@@ -113,9 +98,9 @@ def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
     return out_lo, out_hi
 
 
-def save_reach(path, problem: Problem, result) -> None:
-    """Write a `verigan.reach.analysis.ReachResult` of the paper's graph as a ``reach.npz``
-    (`verigan.reach.analysis.reach_arrays`, the layout of ``verigan reach``)."""
+def save_reach(path, problem: Problem, result: ReachResult) -> None:
+    """Write a `verigan.reach.analysis.ReachResult` as a ``reach.npz`` (`verigan.reach.analysis.reach_arrays`,
+    the layout of ``verigan reach``)."""
     from verigan.reach.analysis import reach_arrays
     from verigan.reach.cells import Grid
 

@@ -71,7 +71,7 @@ def run(
     s = problem.settings
     reach = reachability(problem, table)
     reach_path = out / "reach.npz"
-    save_reach(reach_path, problem, reach["result"])
+    save_reach(reach_path, problem, reach)
     if problem.reach.method != "paper":
         from verigan.pipeline.box_bounds import StoredBounds
 

@@ -13,6 +13,7 @@ import numpy as np
 from verigan.pipeline.bounds_stage import BoundsResult
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.simulate_stage import SIM_DURATION, SIM_STARTS_P
+from verigan.reach.analysis import ReachResult, RefinedReach
 
 
 def versions() -> dict:
@@ -30,13 +31,13 @@ def _share(mask, within) -> float | None:
 
 
 def summary_of(
-    problem: Problem, bounds: BoundsResult, reach: dict, recall, runs, skipped: dict, sources: dict,
+    problem: Problem, bounds: BoundsResult, reach: ReachResult, recall, runs, skipped: dict, sources: dict,
     timings: dict, run: dict,
 ) -> dict[str, Any]:  # fmt: skip
     """The summary of one run (``files`` and the report's timing are added when they are written)."""
     table = bounds.table
-    r1, r2 = reach["p1"], reach["p2"]
-    on = ~reach["failure"]
+    r1, r2 = reach.p1, reach.p2
+    on = ~reach.failure
     s = problem.settings
     steps = problem.reach.steps_per_edge if problem.reach.method == "unrolled" else 1
     converged_step = steps * int(r2.converged_step) if r2.converged_step >= 0 else -1
@@ -65,20 +66,20 @@ def summary_of(
             "median_gap_deg": float(np.median(gaps[known])) if known.any() else None,
             "max_gap_deg": float(gaps[known].max()) if known.any() else None,
             "unknown_cells": int(table.unknown().sum()),
-            "unusable_cells": int(reach["unusable"].sum()),
+            "unusable_cells": int(reach.unusable.sum()),
             "store_key": bounds.key,
             "chunks": bounds.chunks,
             "computed_chunks": bounds.computed_chunks,
             "reused_chunks": bounds.reused_chunks,
         },
         "reach": {
-            "edges": int(reach["graph"].n_edges),
+            "edges": int(reach.graph.n_edges),
             "p2_steps": int(r2.reach.shape[0] - 1),
             "p2_left_grid": bool(r2.left_grid.any()),
             "p2_reached_unknown": bool(r2.reached_unknown.any()),
             "method": problem.reach.method,
             "steps_per_edge": steps,
-            **reach.get("refinement", {}),
+            **_refinement(reach),
         },
         "recall": None
         if recall is None
@@ -110,6 +111,22 @@ def summary_of(
         "files": {},
     }
     return summary
+
+
+def _refinement(reach: ReachResult) -> dict:
+    """A `RefinedReach`'s figures, the paper's verdicts on the same table beside them (nothing for the paper's)."""
+    if not isinstance(reach, RefinedReach):
+        return {}
+    paper, out = reach.paper, reach.outcome
+    return {
+        "rounds": out.rounds,
+        "boxes": out.boxes,
+        "boxes_computed": reach.boxes_computed,
+        "stopped": out.stopped,
+        "paper_p1_safe_cells": int(paper.p1.safe[~paper.failure].sum()),
+        "paper_p2_final_cells": int(paper.p2.reach[-1].sum()),
+        "paper_p2_converged_step": int(paper.p2.converged_step),
+    }
 
 
 def json_default(value):

@@ -11,6 +11,7 @@ stopping the analysis. The failure cells are those not inside the problem's safe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,9 @@ from verigan.reach import p1, p2
 from verigan.reach.cells import ControlTable, Grid, Partition
 from verigan.reach.dynamics import corner_rule_applies
 from verigan.reach.successors import SuccessorGraph, from_table
+
+if TYPE_CHECKING:
+    from verigan.reach.multistep import Outcome
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +39,26 @@ class ReachResult:
     p2: p2.P2Result
     failure: BoolArray
     unusable: BoolArray
+
+
+@dataclass(frozen=True, eq=False)
+class RefinedReach(ReachResult):
+    """P1 and P2 on the edges `verigan.reach.multistep.refine_edges` refined (``graph``, ``p1``, ``p2``; P2 entry t
+    at control step ``steps_per_edge · t``), with the paper's verdicts on the same table beside them.
+
+    Attributes:
+        paper: the paper's `ReachResult`; outcome: the `verigan.reach.multistep.Outcome` (edges, rounds, boxes,
+            history, why it stopped); method: "subcell" or "unrolled"; steps_per_edge: control steps per edge.
+        boxes_computed: steering bounds computed during the refinement (the rest were found stored);
+        seconds: how long it took.
+    """
+
+    paper: ReachResult
+    outcome: Outcome
+    method: str
+    steps_per_edge: int
+    boxes_computed: int
+    seconds: float
 
 
 def usable(table: ControlTable) -> tuple[ControlTable, BoolArray]:
@@ -74,8 +98,13 @@ def solve(
 
 
 def reach_arrays(result: ReachResult, grid: Grid, initial_lower, initial_upper, *, max_steps: int, margin: float):
-    """The arrays of a ``reach.npz`` (the paper's graph): maps (n_p, n_θ), P2 sets (steps + 1, n_p, n_θ), the
-    grid and the analysis' settings. The one writer of that layout (``verigan reach`` and ``verigan run``)."""
+    """The arrays of a ``reach.npz``: maps (n_p, n_θ), P2 sets (steps + 1, n_p, n_θ), the grid and the analysis'
+    settings; for a `RefinedReach`, its verdicts with the paper's beside them (``paper_*``) and the refinement's
+    figures (``refine_*``, ``level``, ``may_fail``). The one writer of that layout (``verigan reach`` and
+    ``verigan run``)."""
+    if isinstance(result, RefinedReach):
+        paper = reach_arrays(result.paper, grid, initial_lower, initial_upper, max_steps=max_steps, margin=margin)
+        return {**paper, **_refined_arrays(result, paper, grid.shape)}
     r1, r2 = result.p1, result.p2
     return dict(
         safe=r1.safe.reshape(grid.shape),
@@ -95,4 +124,31 @@ def reach_arrays(result: ReachResult, grid: Grid, initial_lower, initial_upper, 
         method=np.str_("paper"),
         steps_per_edge=np.int64(1),
         times=np.arange(r2.reach.shape[0], dtype=np.int64),
+    )
+
+
+def _refined_arrays(result: RefinedReach, paper: dict, shape) -> dict:
+    r1, r2, out = result.p1, result.p2, result.outcome
+    times = result.steps_per_edge * np.arange(r2.reach.shape[0], dtype=np.int64)
+    return dict(
+        paper_safe=paper["safe"],
+        paper_reach=paper["reach"],
+        paper_converged_step=paper["converged_step"],
+        safe=r1.safe.reshape(shape),
+        failing=r1.failing.reshape(shape),
+        reach=r2.reach.reshape((-1, *shape)),
+        times=times,
+        converged_step=np.int64(times[r2.converged_step] if r2.converged_step >= 0 else -1),
+        converged_edge=np.int64(r2.converged_step),
+        left_grid=r2.left_grid,
+        reached_unknown=r2.reached_unknown,
+        method=np.str_(result.method),
+        steps_per_edge=np.int64(result.steps_per_edge),
+        level=out.edges.level.reshape(shape),
+        may_fail=out.edges.may_fail.reshape(shape),
+        refine_history=np.array(out.history, dtype=np.int64).reshape(-1, 3),
+        refine_rounds=np.int64(out.rounds),
+        refine_boxes=np.int64(out.boxes),
+        refine_stopped=np.str_(out.stopped),
+        refine_seconds=np.float64(result.seconds),
     )

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from verigan.reach.analysis import ReachResult
 
-def run_figures(problem, grid, table, reach, recall, runs) -> dict:
-    """The report's figures, in order: title -> matplotlib Figure."""
+
+def run_figures(problem, grid, table, reach: ReachResult, recall, runs) -> dict:
+    """The report's figures, in order: title -> matplotlib Figure (``reach``: the verdicts the run reports)."""
     from verigan.report import reach_figures as rf
 
     shape = grid.shape
-    r1, r2 = reach["p1"], reach["p2"]
+    r1, r2 = reach.p1, reach.p2
     figs = {
         "P1: cells certified safe": rf.safe_map(
-            grid.p_edges, grid.theta_edges, r1.safe.reshape(shape), reach["failure"].reshape(shape)
+            grid.p_edges, grid.theta_edges, r1.safe.reshape(shape), reach.failure.reshape(shape)
         ),
         "P2: reachable sets": rf.reachable_sets(
             grid.p_edges,
