@@ -161,3 +161,10 @@ def test_dimensions_must_chain(tmp_path, rng):
         with pytest.raises(ProblemError, match=message) as e:
             load_networks(load_problem(path))
         assert str(path) in str(e.value)
+
+
+def test_a_problem_missing_a_network_is_one_error():
+    import dataclasses
+
+    with pytest.raises(ProblemError, match="embedded: no generator"):
+        load_networks(dataclasses.replace(embedded_problem(), generator=None))

@@ -123,49 +123,27 @@ def _parse_numbers(ctx, param, value):
 
 
 def load_network(path, nnet_normalization="apply", input_scale=None):
-    """Load a network by extension (.nnet, .onnx, .pt) with the CLI's conventions, or the shipped one for
-    ``embedded:NAME`` (read with its own conventions); warn on the Flux trap."""
+    """`verigan.pipeline.networks.read_network`: a network by extension (.nnet, .onnx, .pt) with the CLI's
+    conventions, or the shipped one for ``embedded:NAME``; warn on the Flux trap (`flux_note`)."""
+    from verigan.pipeline.networks import NetworkSource, read_network
+
+    flux_note(path, nnet_normalization)
+    return read_network(NetworkSource(str(path), nnet_normalization, input_scale and tuple(input_scale)))
+
+
+def flux_note(path, nnet_normalization: str, options: str = "") -> None:
+    """A note on stderr when an .nnet file written by the Flux converter is read with standard semantics (the
+    paper read such files otherwise); ``options``: how this command says so, if not the usual flags."""
     from verigan.networks import embedded, nnet
 
-    if embedded.is_embedded(path):
-        return embedded.load_embedded(path)
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".nnet":
-        if nnet_normalization == "apply" and any("Flux" in c for c in nnet.read_header_comments(path)):
-            click.echo(
-                f"note: {path} was written by the Flux converter; the paper read such files with "
-                "--nnet-normalization ignore --input-scale 1 1 6.366468343804353 17.248858791583547",
-                err=True,
-            )
-        return nnet.load_nnet(path, normalization=nnet_normalization, input_scale=input_scale)
-    if suffix == ".onnx":
-        from verigan.networks import onnx as onnx_io
-
-        net = onnx_io.load_onnx(path)
-    elif suffix in (".pt", ".pth"):
-        from verigan.networks import torch as torch_io
-
-        net = torch_io.load_pt(path)
-    else:
-        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
-    if input_scale is not None:
-        net = nnet.scale_inputs(net, input_scale, source=path)
-    return net
-
-
-def control_network(net, coeffs, source):
-    """The network (z1, z2, p, θ) -> φ that the control bounds bound: a one-output network as it is, a
-    two-output one (p̂, θ̂) with the steering law ``coeffs`` folded in; one error line otherwise."""
-    from verigan.pipeline.networks import fold_control_law
-
-    if net.n_inputs != 4:
-        raise InputError(f"{source}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        return fold_control_law(net, coeffs)
-    if net.n_outputs != 1:
-        raise InputError(f"{source}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
-    return net
+    if embedded.is_embedded(path) or path.suffix.lower() != ".nnet" or nnet_normalization != "apply":
+        return
+    if any("Flux" in c for c in nnet.read_header_comments(path)):
+        options = options or "--nnet-normalization ignore --input-scale 1 1 6.366468343804353 17.248858791583547"
+        click.echo(
+            f"note: {path} was written by the Flux converter; the paper read such files with {options}", err=True
+        )
 
 
 def network_sha256(path) -> str:

@@ -11,10 +11,8 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import (
-    control_network,
-    load_network,
+    flux_note,
     network_conventions,
-    network_sha256,
     progress_bar,
     require_finite,
     search_options,
@@ -22,6 +20,7 @@ from verigan.cli._options import (
 )
 from verigan.optimize.search import Search
 from verigan.pipeline.bounds_stage import fill_bounds_file
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, NetworkSource, Problem, embedded_problem
 
 BOUNDS_VERSION = 7
@@ -81,9 +80,10 @@ def _problem(network, generator, controller, normalization, input_scale, coeffs,
     def source(path):
         return None if path is None else NetworkSource(str(path), normalization, input_scale and tuple(input_scale))
 
+    given = {"network": network, "generator": generator, "controller": controller}
     return dataclasses.replace(
         TAXI,
-        source="verigan bounds",
+        source=" ".join(["verigan bounds", *(f"--{k} {v}" for k, v in given.items() if v is not None)]),
         name="verigan bounds",
         network=source(network),
         generator=source(generator),
@@ -202,33 +202,23 @@ def cli(
         require_ray(ray_address)
     if (network is None) == (generator is None and controller is None):
         raise InputError("give either --network, or --generator and --controller")
-    if network is None:
-        if generator is None or controller is None:
-            raise InputError("--generator and --controller go together")
-        from verigan.networks.compose import compose
-
-        g = load_network(generator, nnet_normalization, input_scale)
-        c = load_network(controller, nnet_normalization, None)
-        net = compose(g, c, image_scale=image_scale, image_shift=image_shift)
-        sources = {
-            "generator": str(generator),
-            "generator_sha256": network_sha256(generator),
-            "controller": str(controller),
-            "controller_sha256": network_sha256(controller),
-        }
-    else:
-        net = load_network(network, nnet_normalization, input_scale)
-        sources = {"network": str(network), "network_sha256": network_sha256(network)}
-    n_outputs = net.n_outputs
-    net = control_network(net, coeffs, network or f"{generator} ∘ {controller}")
-    n_p, n_t = grid
+    if network is None and (generator is None or controller is None):
+        raise InputError("--generator and --controller go together")
     problem = _problem(network, generator, controller, nnet_normalization, input_scale, coeffs, image_scale,
                        image_shift, latent_bound, grid, p_range, theta_range, search)  # fmt: skip
+    for path in (network, generator, controller):
+        if path is not None:
+            flux_note(path, nnet_normalization)
+    nets = load_networks(problem, one_output_is_phi=True)
+    sources = {}
+    for name, source in nets.sources.items():
+        sources.update({name: source["file"], f"{name}_sha256": source["sha256"]})
+    n_p, n_t = grid
     settings = {
         **sources,
         "nnet_normalization": nnet_normalization,
         "input_scale": list(input_scale) if input_scale else None,
-        "coeffs": list(coeffs) if n_outputs == 2 else None,
+        "coeffs": list(coeffs) if nets.outputs == 2 else None,
         "image_scale": image_scale if generator else None,
         "image_shift": image_shift if generator else None,
         "latent_bound": latent_bound,
@@ -254,7 +244,7 @@ def cli(
             bar.update(task, total=todo)
 
         state = fill_bounds_file(
-            out, problem, net, selection=selection, settings=settings, chunk=chunk,
+            out, problem, nets.control, selection=selection, settings=settings, chunk=chunk,
             workers=workers, ray_address=ray_address, on_start=on_start, progress=lambda n: bar.advance(task, n),
         )  # fmt: skip
     if counts[0]:

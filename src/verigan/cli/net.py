@@ -8,7 +8,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import _parse_numbers, load_network, network_conventions, network_sha256, write_npy
+from verigan.cli._options import _parse_numbers, flux_note, load_network, network_conventions, network_sha256, write_npy
 
 
 @click.group()
@@ -202,18 +202,11 @@ def compose(
 
 def _load_part(path: Path, role: str, normalization: str, input_scale):
     """`load_network` for one part of a composition, with the Flux note naming this command's options."""
-    if path.suffix.lower() != ".nnet":
-        return load_network(path, normalization, input_scale)
-    from verigan.networks import nnet
+    from verigan.pipeline.networks import NetworkSource, read_network
 
-    if normalization == "apply" and any("Flux" in c for c in nnet.read_header_comments(path)):
-        scale = " --generator-input-scale 1 1 6.366468343804353 17.248858791583547" if role == "generator" else ""
-        click.echo(
-            f"note: {path} was written by the Flux converter; the paper read such files with "
-            f"--{role}-normalization ignore{scale}",
-            err=True,
-        )
-    return nnet.load_nnet(path, normalization=normalization, input_scale=input_scale)
+    scale = " --generator-input-scale 1 1 6.366468343804353 17.248858791583547" if role == "generator" else ""
+    flux_note(path, normalization, f"--{role}-normalization ignore{scale}")
+    return read_network(NetworkSource(str(path), normalization, input_scale and tuple(input_scale)))
 
 
 def read_npy(path: Path) -> np.ndarray:

@@ -23,8 +23,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import (
-    control_network,
-    load_network,
+    flux_note,
     network_conventions,
     network_sha256,
     require_finite,
@@ -33,6 +32,7 @@ from verigan.cli._options import (
     write_npz,
 )
 from verigan.optimize.search import Search
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import PAPER_COEFFS, NetworkSource, Problem, ReachSettings, embedded_problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability
 
@@ -284,7 +284,7 @@ def cli(
     )  # fmt: skip
     problem = dataclasses.replace(
         TAXI,
-        source="verigan reach",
+        source="verigan reach" if network_path is None else f"verigan reach --network {network_path}",
         name="verigan reach",
         generator=None,
         controller=None,
@@ -302,7 +302,8 @@ def cli(
     )
     bounds_fn = net = None
     if network_path is not None and (refine or method != "paper" or bounds_path is None):
-        net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
+        flux_note(network_path, nnet_normalization)
+        net = load_networks(problem, one_output_is_phi=True).control
     if net is not None and (method != "paper" or bounds_path is None):
         bounds_fn = _stored_bounds(
             net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,

@@ -12,7 +12,7 @@ import numpy as np
 
 from verigan._errors import InputError, ProblemError, VeriganError
 from verigan.networks.network import Network
-from verigan.pipeline.problem import Problem
+from verigan.pipeline.problem import NetworkSource, Problem
 
 
 @dataclass(frozen=True, eq=False)
@@ -24,52 +24,68 @@ class Networks:
         generator: (z1, z2, s1, s2) -> image as the controller sees it (image_scale · G + shift), or None.
         controller: image -> outputs (p̂, θ̂), or None.
         sources: name -> {"file", "sha256"} of every file read.
+        outputs: the outputs the control law reads (of the full network or the controller).
     """
 
     control: Network
     generator: Network | None
     controller: Network | None
     sources: dict
+    outputs: int
 
 
-def _sha256(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _load(source, problem: Problem, key: str) -> tuple[Network, dict]:
-    """One network of the problem, with its provenance; errors name the configuration and the key."""
+def read_network(source: NetworkSource) -> Network:
+    """One network: the shipped ``embedded:NAME`` (read with its own conventions), or a file by extension (.nnet
+    with the source's conventions, .onnx, .pt), its inputs divided by ``input_scale`` when given. The one reader
+    of network files by name (`load_networks` and the command line)."""
     from verigan.networks import embedded
     from verigan.networks.nnet import load_nnet, scale_inputs
 
     if source.embedded:
+        return embedded.load_embedded(source.file)
+    path = Path(source.file)
+    suffix = path.suffix.lower()
+    if suffix == ".nnet":
+        return load_nnet(path, normalization=source.nnet_normalization, input_scale=source.input_scale)
+    if suffix == ".onnx":
+        from verigan.networks.onnx import load_onnx
+
+        net = load_onnx(path)
+    elif suffix in (".pt", ".pth"):
+        from verigan.networks.torch import load_pt
+
+        net = load_pt(path)
+    else:
+        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
+    return net if source.input_scale is None else scale_inputs(net, source.input_scale, source=path)
+
+
+def _load(source: NetworkSource | None, problem: Problem, key: str) -> tuple[Network, dict]:
+    """One network of the problem, with its provenance; errors name the configuration and the key."""
+    from verigan.networks.embedded import GENERATOR_KINDS
+
+    if source is None:
+        raise ProblemError(f"{problem.source}: no {key} (give network, or generator and controller)")
+    if source.embedded:
         name = source.file.split(":", 1)[1]
         filename = "controller.nnet" if name == "controller" else f"generator_{name}.nnet"
         path = resources.files("verigan") / "data" / "models" / filename
-        if not path.is_file():
+        if name in ("controller", *GENERATOR_KINDS) and not path.is_file():
             raise InputError(
                 f"verigan/data/models/{filename}: the shipped networks are missing from this installation",
                 hint="they are trained by `verigan train` and shipped with verigan; until then run a "
                 "problem of your own: `verigan run examples/taxi.toml`",
             )
-        net = embedded.embedded_controller() if name == "controller" else embedded.embedded_generator(name)
-        return net, {"file": source.file, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-    path = Path(source.file)
+    else:
+        path = Path(source.file)
     try:
-        if path.suffix.lower() == ".nnet":
-            net = load_nnet(path, normalization=source.nnet_normalization, input_scale=source.input_scale)
-        elif path.suffix.lower() == ".onnx":
-            from verigan.networks.onnx import load_onnx
-
-            net = load_onnx(path)
-        else:
-            from verigan.networks.torch import load_pt
-
-            net = load_pt(path)
-        if source.input_scale is not None and path.suffix.lower() != ".nnet":
-            net = scale_inputs(net, source.input_scale, source=path)
+        net = read_network(source)
     except VeriganError as e:
         raise ProblemError(f"{problem.source}: {key}: {e}", hint=e.hint) from None
-    return net, {"file": str(path), "sha256": _sha256(path)}
+    return net, {
+        "file": source.file if source.embedded else str(path),
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+    }
 
 
 def fold_control_law(net: Network, coeffs) -> Network:
@@ -78,8 +94,11 @@ def fold_control_law(net: Network, coeffs) -> Network:
     return net.then_affine(np.asarray(coeffs, dtype=np.float64)[None, :])
 
 
-def load_networks(problem: Problem) -> Networks:
+def load_networks(problem: Problem, *, one_output_is_phi: bool = False) -> Networks:
     """Load and chain the problem's networks, checking that their dimensions fit.
+
+    ``one_output_is_phi``: the command line's rule, a network (or composition) with one output is φ itself
+    whatever ``coeffs`` says (``--coeffs`` is the law of two outputs); otherwise that takes ``coeffs = ()``.
 
     Raises:
         ProblemError: a network that does not load, a generator that does not take (z1, z2, s1, s2), a
@@ -121,8 +140,13 @@ def load_networks(problem: Problem) -> Networks:
         )
     if outputs.n_outputs == coeffs.size:
         control = fold_control_law(full, coeffs)
-    elif outputs.n_outputs == 1 and problem.network is not None and problem.coeffs == ():
+    elif outputs.n_outputs == 1 and (one_output_is_phi or (problem.network is not None and problem.coeffs == ())):
         control = full
+    elif one_output_is_phi:
+        raise ProblemError(
+            f"{where}: {out_key} has {outputs.n_outputs} outputs, expected {coeffs.size} (one per coefficient of "
+            "the control law) or 1 (φ)"
+        )
     else:
         raise ProblemError(
             f"{where}: coeffs has {coeffs.size} coefficients but {out_key} has {outputs.n_outputs} outputs "
@@ -130,4 +154,4 @@ def load_networks(problem: Problem) -> Networks:
         )
     if controller is not None and controller.n_outputs != 2:
         controller = None  # the simulations need (p̂, θ̂); the verification does not
-    return Networks(control, generator, controller, sources)
+    return Networks(control, generator, controller, sources, outputs.n_outputs)
