@@ -58,6 +58,36 @@ def workers_option(help: str):
     )
 
 
+def grid_option(default=None, type=int, help: str | None = "Cells per state axis."):
+    """``--grid N_P N_THETA``: the cells per state axis (``default`` shown when given)."""
+    return click.option(
+        "--grid", nargs=2, type=type, default=default, show_default=default is not None, metavar="N_P N_THETA",
+        help=help,
+    )  # fmt: skip
+
+
+def _pair(name: str, default, help: str):
+    return click.option(name, nargs=2, type=float, default=default, show_default=True, metavar="LO HI", help=help)
+
+
+def state_box_options(f):
+    """``--p-range LO HI`` and ``--theta-range LO HI``: the state box the grid covers (the taxi problem's)."""
+    from verigan.pipeline.problem import embedded_problem
+
+    lo, hi = embedded_problem().state_lower, embedded_problem().state_upper
+    f = _pair("--theta-range", (lo[1], hi[1]), "Heading error θ covered by the grid (degrees).")(f)
+    return _pair("--p-range", (lo[0], hi[0]), "Crosstrack error p covered by the grid (m).")(f)
+
+
+def initial_region_options(f):
+    """``--init-p LO HI`` and ``--init-theta LO HI``: the P2 initial region (the taxi problem's)."""
+    from verigan.pipeline.problem import embedded_problem
+
+    lo, hi = embedded_problem().initial_lower, embedded_problem().initial_upper
+    f = _pair("--init-theta", (lo[1], hi[1]), "P2 initial region, heading error θ (degrees).")(f)
+    return _pair("--init-p", (lo[0], hi[0]), "P2 initial region, crosstrack error p (m).")(f)
+
+
 def network_conventions(f):
     """Add ``--nnet-normalization apply|ignore`` and ``--input-scale S1 ... Sn`` to a command."""
     f = click.option(

@@ -12,10 +12,12 @@ import numpy as np
 from verigan._errors import InputError
 from verigan.cli._options import (
     flux_note,
+    grid_option,
     network_conventions,
     progress_bar,
     require_finite,
     search_options,
+    state_box_options,
     workers_option,
 )
 from verigan.optimize.search import Search
@@ -126,23 +128,8 @@ TAXI = embedded_problem()
 )
 @click.option("--image-shift", type=float, default=TAXI.image_shift, show_default=True)
 @click.option("--latent-bound", type=float, default=TAXI.latent_bound, show_default=True, help="Latent box [-b, b]².")
-@click.option("--grid", nargs=2, type=int, default=(128, 128), show_default=True, metavar="N_P N_THETA")
-@click.option(
-    "--p-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
-    show_default=True,
-    metavar="P0 P1",
-)
-@click.option(
-    "--theta-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
-    show_default=True,
-    metavar="T0 T1",
-)
+@grid_option(default=(128, 128), help=None)
+@state_box_options
 @click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
 @search_options(Search())
 @workers_option("Processes, each with one BLAS thread, working on chunks of --chunk cells.")

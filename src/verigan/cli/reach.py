@@ -24,10 +24,13 @@ import numpy as np
 from verigan._errors import InputError
 from verigan.cli._options import (
     flux_note,
+    grid_option,
+    initial_region_options,
     network_conventions,
     network_sha256,
     require_finite,
     search_options,
+    state_box_options,
     workers_option,
     write_npz,
 )
@@ -58,24 +61,7 @@ TAXI = embedded_problem()
     type=click.Path(path_type=Path),
     help="Where to write the results (.npz); figures go beside it.",
 )
-@click.option(
-    "--init-p",
-    nargs=2,
-    type=float,
-    default=(TAXI.initial_lower[0], TAXI.initial_upper[0]),
-    show_default=True,
-    metavar="LO HI",
-    help="P2 initial region, crosstrack error p (m).",
-)
-@click.option(
-    "--init-theta",
-    nargs=2,
-    type=float,
-    default=(TAXI.initial_lower[1], TAXI.initial_upper[1]),
-    show_default=True,
-    metavar="LO HI",
-    help="P2 initial region, heading error θ (degrees).",
-)
+@initial_region_options
 @click.option(
     "--max-steps", type=click.IntRange(min=0), default=TAXI.max_steps, show_default=True, help="P2 steps (1 s each)."
 )
@@ -172,31 +158,8 @@ TAXI = embedded_problem()
     default=None,
     help="subcell/unrolled: --max-splits for sub-cells and carried boxes [default: --max-splits].",
 )
-@click.option(
-    "--grid",
-    "grid_shape",
-    nargs=2,
-    type=click.IntRange(min=1),
-    default=None,
-    metavar="N_P N_THETA",
-    help="With --network and no --bounds: the grid (as `verigan bounds`).",
-)
-@click.option(
-    "--p-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
-    show_default=True,
-    metavar="LO HI",
-)
-@click.option(
-    "--theta-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
-    show_default=True,
-    metavar="LO HI",
-)
+@grid_option(type=click.IntRange(min=1), help="With --network and no --bounds: the grid (as `verigan bounds`).")
+@state_box_options
 @workers_option("Processes for the network's bounds.")
 @click.option(
     "--store",
@@ -228,7 +191,7 @@ def cli(
     batch,
     sub_tol,
     sub_max_splits,
-    grid_shape,
+    grid,
     p_range,
     theta_range,
     workers,
@@ -262,9 +225,9 @@ def cli(
         raise InputError(f"--method {method} needs --network (it bounds sub-cells and boxes with it)")
     if method != "paper" and refine:
         raise InputError("--refine goes with --method paper (subcell and unrolled refine by themselves)")
-    if bounds_path is None and grid_shape is None:
+    if bounds_path is None and grid is None:
         raise InputError("--network without --bounds needs --grid N_P N_THETA")
-    if bounds_path is not None and grid_shape is not None:
+    if bounds_path is not None and grid is not None:
         raise InputError("--grid goes with --network alone (a --bounds table has its own grid)")
     require_finite(p_range=p_range, theta_range=theta_range)
     if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
@@ -293,7 +256,7 @@ def cli(
         latent_bound=latent_bound,
         state_lower=(p_range[0], theta_range[0]),
         state_upper=(p_range[1], theta_range[1]),
-        grid=TAXI.grid if grid_shape is None else tuple(grid_shape),
+        grid=TAXI.grid if grid is None else tuple(grid),
         initial_lower=(init_p[0], init_theta[0]),
         initial_upper=(init_p[1], init_theta[1]),
         max_steps=max_steps,

@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 
 from verigan._errors import InputError
-from verigan.cli._options import progress_bar, search_options, workers_option
+from verigan.cli._options import grid_option, progress_bar, search_options, workers_option
 
 
 @click.command()
@@ -25,7 +25,7 @@ from verigan.cli._options import progress_bar, search_options, workers_option
     show_default=True,
     help="Output folder (report.html, summary.json, bounds.npz, store/).",
 )
-@click.option("--grid", nargs=2, type=int, default=None, metavar="N_P N_THETA", help="Cells per state axis.")
+@grid_option()
 @search_options()
 @click.option("--latent-bound", type=float, default=None, help="Latent box [-B, B]².")
 @click.option("--chunk-size", type=int, default=None, help="Cells per stored, independent chunk.")
