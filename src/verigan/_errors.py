@@ -30,3 +30,34 @@ class StoreError(VeriganError):
 
 class DependencyError(VeriganError):
     """An optional dependency (a pip extra) that the feature asked for is not installed."""
+
+
+def read_text(path, what: str = "text") -> str:
+    """The text of a file the user gave; one `InputError` naming it when it is missing, unreadable or not
+    ``what`` (UTF-8 text, e.g. "NNet text"). The one reader of such files (networks, properties, tables)."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return path.read_text()
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: cannot read as {what} ({e})") from None
+    except OSError as e:
+        raise _unreadable(path, e) from None
+
+
+def read_bytes(path) -> bytes:
+    """The bytes of a file the user gave; one `InputError` naming it when it is missing or unreadable."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return path.read_bytes()
+    except OSError as e:
+        raise _unreadable(path, e) from None
+
+
+def _unreadable(path, e: OSError) -> InputError:
+    if isinstance(e, FileNotFoundError):
+        return InputError(f"{path}: no such file")
+    return InputError(f"{path}: cannot read ({e.strerror or type(e).__name__})")

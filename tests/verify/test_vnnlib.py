@@ -120,5 +120,5 @@ def test_unreadable_files(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         load_vnnlib(tmp_path / "missing.vnnlib")
     (tmp_path / "bin.vnnlib").write_bytes(b"\xff\xfe\x00(")
-    with pytest.raises(InputError, match="not a text file"):
+    with pytest.raises(InputError, match="bin.vnnlib: cannot read as VNN-LIB text"):
         load_vnnlib(tmp_path / "bin.vnnlib")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from verigan._errors import InputError
+from verigan._errors import InputError, read_text
 from verigan.cli._options import write_npy
 
 
@@ -19,11 +19,10 @@ def read_params(path: Path | None):
 
     if path is None:
         return render.default_params()
+    text = read_text(path, "JSON text")
     try:
-        values = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        values = json.loads(text)
+    except json.JSONDecodeError as e:
         raise InputError(f"{path}: not a readable JSON file ({e})") from None
     if not isinstance(values, dict):
         raise InputError(f"{path}: expected a JSON object of renderer parameters")

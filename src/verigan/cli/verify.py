@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from verigan._errors import InputError, StoreError
+from verigan._errors import InputError, StoreError, read_text
 from verigan.cli._options import workers_option
 
 HEADER = ["onnx", "vnnlib", "result", "seconds"]
@@ -16,12 +16,7 @@ HEADER = ["onnx", "vnnlib", "result", "seconds"]
 
 def _load_instances(path: Path) -> list[tuple[str, str, float | None]]:
     """``onnx,vnnlib[,timeout]`` rows (no header, as VNN-COMP writes them; paths relative to the file's folder)."""
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read ({getattr(e, 'strerror', None) or type(e).__name__})") from None
+    text = read_text(path, "CSV text")
     rows = []
     for line_no, row in enumerate(csv.reader(text.splitlines()), start=1):
         if not row or all(not c.strip() for c in row):

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from verigan._errors import InputError
+from verigan._errors import InputError, read_text
 from verigan.networks.network import Network
 
 NORMALIZATIONS = ("apply", "ignore")
@@ -79,12 +79,7 @@ class _Lines:
 def read_header_comments(path) -> list[str]:
     """The ``//`` comment lines at the top of an NNet file (e.g. which converter wrote it)."""
     path = Path(path)
-    try:
-        return _Lines(path, path.read_text()).comments
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
-    except UnicodeDecodeError as e:
-        raise InputError(f"{path}: cannot read as NNet text ({e})") from None
+    return _Lines(path, read_text(path, "NNet text")).comments
 
 
 def load_nnet(path, *, normalization: str = "apply", input_scale=None) -> Network:
@@ -101,13 +96,7 @@ def load_nnet(path, *, normalization: str = "apply", input_scale=None) -> Networ
     path = Path(path)
     if normalization not in NORMALIZATIONS:
         raise InputError(f"normalization must be one of {', '.join(NORMALIZATIONS)}, not {normalization!r}")
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read as NNet text ({e})") from None
-    lines = _Lines(path, text)
+    lines = _Lines(path, read_text(path, "NNet text"))
     if not lines.items:
         raise lines.error(None, "no data lines: not an NNet file")
     first = lines.items[0][0]

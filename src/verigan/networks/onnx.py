@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verigan._errors import InputError
+from verigan._errors import InputError, read_bytes
 from verigan._typing import Array
 from verigan.networks.network import Network
 
@@ -512,12 +512,7 @@ def load_onnx(path) -> Network:
     import onnx
 
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    data = read_bytes(path)
     try:
         model = onnx.load_model_from_string(data)
     except Exception as e:  # protobuf raises its own DecodeError (and others) on garbage

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verigan._errors import InputError
+from verigan._errors import InputError, read_text
 from verigan.observations import preprocess as pp
 
 LABEL_COLUMNS = {
@@ -217,13 +217,7 @@ def read_states_csv(path) -> np.ndarray:
 
 
 def _read_csv_rows(path: Path, required: list[str]) -> list[tuple[int, dict]]:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: not a readable text file ({e})") from None
-    reader = csv.DictReader(text.splitlines())
+    reader = csv.DictReader(read_text(path, "CSV text").splitlines())
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in required if c not in header]
     if missing:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verigan._errors import InputError
+from verigan._errors import InputError, read_text
 from verigan._typing import Array
 
 MAX_TERMS = 100_000
@@ -335,12 +335,4 @@ def parse_vnnlib(text: str, path: str = "<string>") -> Property:
 def load_vnnlib(path) -> Property:
     """Read a ``.vnnlib`` file (see the module docstring for what is accepted)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
-    return parse_vnnlib(text, str(path))
+    return parse_vnnlib(read_text(path, "VNN-LIB text"), str(path))
