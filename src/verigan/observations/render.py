@@ -28,7 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from importlib import resources
 from typing import Any
 
@@ -656,8 +656,3 @@ def render(
 
     out = _render(states, seed, scene, scene.crop_bands, batch, progress, finish)
     return out.reshape(-1, *pp.OBSERVATION_SHAPE)
-
-
-def with_params(params: RendererParams, **changes) -> RendererParams:
-    """A copy of ``params`` with some values changed (the calibration's search space)."""
-    return replace(params, **changes)

@@ -41,6 +41,7 @@ def summary_of(
     s = problem.settings
     steps = problem.reach.steps_per_edge if problem.reach.method == "unrolled" else 1
     converged_step = steps * int(r2.converged_step) if r2.converged_step >= 0 else -1
+    (p_lo, _), (p_hi, _) = problem.safe_lower, problem.safe_upper  # the simulations stay inside the safe box in p
     gaps = np.concatenate([table.gap_min, table.gap_max])
     known = np.isfinite(gaps)
     summary: dict[str, Any] = {
@@ -95,7 +96,7 @@ def summary_of(
             name: {
                 "starts_p_m": list(SIM_STARTS_P),
                 "duration_s": SIM_DURATION,
-                "stayed_on_runway": int((np.abs(t.p).max(axis=1) <= 10.0).sum()),
+                "stayed_on_runway": int(((t.p >= p_lo) & (t.p <= p_hi)).all(axis=1).sum()),
                 "final_abs_p_m": [float(v) for v in np.abs(t.p[:, -1])],
                 "final_p_m": [float(v) for v in t.p[:, -1]],
                 "final_theta_deg": [float(v) for v in t.theta[:, -1]],
