@@ -161,13 +161,13 @@ def test_missing_embedded_networks_are_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_cells_without_a_sound_successor_box_become_unknown():
-    from verigan.pipeline.run import usable_table
+    from verigan.reach.analysis import usable
     from verigan.reach.cells import ControlTable, Grid, Partition
 
     part = Partition.from_grid(Grid(np.linspace(-11, 11, 5), np.linspace(-30, 30, 5)))
     lo, hi = np.full(16, -5.0), np.full(16, 5.0)
     lo[3], hi[5], lo[7] = -95.0, 89.9, np.nan  # |φ| ≥ 90°; a turn past 90° within the step; no bounds
-    table, unusable = usable_table(ControlTable(part, lo, hi, lo * 0, hi * 0, np.zeros(16, dtype=bool)))
+    table, unusable = usable(ControlTable(part, lo, hi, lo * 0, hi * 0, np.zeros(16, dtype=bool)))
     assert np.flatnonzero(unusable).tolist() == [3, 5]
     assert np.flatnonzero(table.unknown()).tolist() == [3, 5, 7]
     np.testing.assert_array_equal(table.phi_min[:3], lo[:3])

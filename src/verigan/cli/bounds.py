@@ -25,8 +25,6 @@ from verigan.pipeline.bounds_stage import fill_bounds_file
 from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, NetworkSource, Problem, embedded_problem
 
-BOUNDS_VERSION = 7
-
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
     """``P0:P1,T0:T1`` (cell index ranges, half-open, either side may be empty) -> two slices."""

@@ -10,6 +10,7 @@ clamped overlaps); ``subcell`` and ``unrolled`` refine it with the network (`ver
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -263,24 +264,18 @@ def cli(
         settings=dataclasses.replace(TAXI.settings, search=search, grid_exit=grid_exit),
         reach=reach,
     )
-    bounds_fn = net = None
+    net = None
     if network_path is not None and (refine or method != "paper" or bounds_path is None):
         flux_note(network_path, nnet_normalization)
         net = load_networks(problem, one_output_is_phi=True).control
-    if net is not None and (method != "paper" or bounds_path is None):
-        bounds_fn = _stored_bounds(
-            net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,
-            store_dir or out.with_name(f"{out.stem}_store"),
-        )  # fmt: skip
-    try:
+    store = store_dir or out.with_name(f"{out.stem}_store")
+    stored = net is not None and (method != "paper" or bounds_path is None)
+    with _stored_bounds(problem, net, store, workers) if stored else contextlib.nullcontext() as bounds_fn:
         _reach(problem, bounds_path, bounds_fn, net, out, budget, refine, max_cells, figures)
-    finally:
-        if bounds_fn is not None:
-            bounds_fn.close()
 
 
 def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, refine, max_cells, figures) -> None:
-    """The body of `cli`, so that the worker pool is always closed: the table, `reach_stage.reachability` (and
+    """The body of `cli`, inside the worker pool's lifetime: the table, `reach_stage.reachability` (and
     `reach_stage.refined_reachability`), the report lines, ``--out`` and the figures."""
     from verigan.reach import analysis
     from verigan.reach.cells import Grid, load_bounds
@@ -353,29 +348,34 @@ def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, ref
         _figures(out, results)
 
 
-def _stored_bounds(
-    net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers, store_dir
-):  # fmt: skip
+def _stored_bounds(problem: Problem, net, store_dir: Path, workers: int):
     """The control network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
 
+    source = problem.network
+    assert source is not None, "only called with --network"
     identity = {
-        "network_sha256": network_sha256(network_path),
-        "nnet_normalization": nnet_normalization,
-        "input_scale": list(input_scale) if input_scale else None,
-        "coeffs": list(coeffs) if net.n_outputs == 1 else None,
+        "network_sha256": network_sha256(source.file),
+        "nnet_normalization": source.nnet_normalization,
+        "input_scale": list(source.input_scale) if source.input_scale else None,
+        "coeffs": list(problem.coeffs) if net.n_outputs == 1 else None,
     }
+    search, latent_bound = problem.settings.search, problem.latent_bound
     return StoredBounds(net, identity, search, latent_bound, Store(store_dir), workers=workers)
 
 
 def _table_from_network(bounds_fn, grid):
     """The per-cell control table of the grid, from the network (stored; a rerun finds finished chunks)."""
+    from verigan.cli._options import progress_bar
     from verigan.reach.cells import ControlTable, Partition
 
-    part = Partition.from_grid(grid)
-    start = time.perf_counter()
-    phi_min, phi_max = _with_bar(bounds_fn, "bounds", part.n_cells, part.lower, part.upper)
+    part, start = Partition.from_grid(grid), time.perf_counter()
+    with progress_bar() as bar:
+        task = bar.add_task("bounds", total=part.n_cells)
+        bounds_fn.progress = lambda k: bar.advance(task, k)
+        phi_min, phi_max = bounds_fn(part.lower, part.upper)
+    bounds_fn.progress = None
     click.echo(
         f"bounds      {part.n_cells} cells: {bounds_fn.found} stored, computed the rest in "
         f"{time.perf_counter() - start:.1f} s",
@@ -384,18 +384,6 @@ def _table_from_network(bounds_fn, grid):
     n = part.n_cells
     table = ControlTable(part, phi_min, phi_max, np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, dtype=bool))
     return grid, table
-
-
-def _with_bar(bounds_fn, label, total, lower, upper):
-    from verigan.cli._options import progress_bar
-
-    with progress_bar() as bar:
-        task = bar.add_task(label, total=total)
-        bounds_fn.progress = lambda k: bar.advance(task, k)
-        try:
-            return bounds_fn(lower, upper)
-        finally:
-            bounds_fn.progress = None
 
 
 def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:

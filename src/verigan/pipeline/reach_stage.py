@@ -5,12 +5,14 @@ reach` takes), with the problem's own dynamics when it has one, or refined with 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from verigan._errors import ProblemError, VeriganError
 from verigan.pipeline.problem import Problem, load_dynamics
 from verigan.pipeline.store import write_npz_atomic
+from verigan.reach import analysis, multistep, p2, successors
 from verigan.reach.analysis import ReachResult, RefinedReach
 
 
@@ -18,8 +20,6 @@ def reachability(problem: Problem, table) -> ReachResult:
     """P1 and P2 from a control table (`verigan.reach.analysis`, ``verigan run`` and ``verigan reach`` alike): the
     failure cells are those not inside the problem's safe box; the dynamics is the taxi model or the problem's
     own function."""
-    from verigan.reach import analysis, successors
-
     part = table.partition
     grid_exit = problem.settings.grid_exit
     unusable = None
@@ -42,13 +42,9 @@ def refined_reachability(problem: Problem, table, paper: ReachResult, bounds_fn,
     ``bounds_fn`` is a `verigan.pipeline.box_bounds.StoredBounds` of the control network; the refinement asks it
     with ``problem.reach.search`` (the table's search when None). ``progress`` gets refine_edges' dict per round.
     """
-    import time
-
-    from verigan.reach import multistep, p2
-
     rs, s = problem.reach, problem.settings
     steps = rs.steps_per_edge if rs.method == "unrolled" else 1
-    usable, _ = usable_table(table)
+    usable, _ = analysis.usable(table)
     init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
     bounds_fn.search = s.search if rs.search is None else rs.search
     computed, start = bounds_fn.computed, time.perf_counter()
@@ -62,13 +58,6 @@ def refined_reachability(problem: Problem, table, paper: ReachResult, bounds_fn,
         out.edges.graph, out.p1, out.p2, paper.failure, paper.unusable, paper, out, rs.method, steps,
         bounds_fn.computed - computed, seconds,
     )  # fmt: skip
-
-
-def usable_table(table):
-    """`verigan.reach.analysis.usable`: the table with the cells the corner rule cannot use made unknown."""
-    from verigan.reach.analysis import usable
-
-    return usable(table)
 
 
 def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
@@ -101,11 +90,10 @@ def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
 def save_reach(path, problem: Problem, result: ReachResult) -> None:
     """Write a `verigan.reach.analysis.ReachResult` as a ``reach.npz`` (`verigan.reach.analysis.reach_arrays`,
     the layout of ``verigan reach``)."""
-    from verigan.reach.analysis import reach_arrays
     from verigan.reach.cells import Grid
 
     init = (problem.initial_lower, problem.initial_upper)
-    arrays = reach_arrays(
+    arrays = analysis.reach_arrays(
         result, Grid(*problem.edges()), *init, max_steps=problem.max_steps, margin=problem.reach.margin
     )
     write_npz_atomic(path, arrays)

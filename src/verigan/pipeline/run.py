@@ -16,7 +16,6 @@ from verigan.pipeline.bounds_stage import compute_bounds, save_bounds
 from verigan.pipeline.networks import load_networks as load_networks
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability, save_reach
-from verigan.pipeline.reach_stage import usable_table as usable_table
 from verigan.pipeline.reach_stage import user_successor_boxes as user_successor_boxes
 from verigan.pipeline.recall_stage import compute_recall
 from verigan.pipeline.simulate_stage import SIM_DURATION as SIM_DURATION
