@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from pathlib import Path
@@ -86,6 +87,28 @@ def initial_region_options(f):
     lo, hi = embedded_problem().initial_lower, embedded_problem().initial_upper
     f = _pair("--init-theta", (lo[1], hi[1]), "P2 initial region, heading error θ (degrees).")(f)
     return _pair("--init-p", (lo[0], hi[0]), "P2 initial region, crosstrack error p (m).")(f)
+
+
+def flags_problem(command: str, networks: dict, nnet_normalization, input_scale, *, p_range, theta_range, search,
+                  settings: dict | None = None, **fields):  # fmt: skip
+    """The taxi problem a command's flags describe: the networks given (key -> path, read with the conventions
+    flags; the controller without ``--input-scale``), the state box ``p_range`` × ``theta_range``, the search
+    and other ``settings``; ``fields`` replace the rest. Its source names the command and its networks."""
+    from verigan.pipeline.problem import NetworkSource, embedded_problem
+
+    taxi, given = embedded_problem(), {k: v for k, v in networks.items() if v is not None}
+    scale = input_scale and tuple(input_scale)
+
+    def source(key):
+        path, scaled = networks.get(key), key != "controller"
+        return None if path is None else NetworkSource(str(path), nnet_normalization, scale if scaled else None)
+
+    return dataclasses.replace(
+        taxi, source=" ".join([command, *(f"--{k} {v}" for k, v in given.items())]), name=command,
+        network=source("network"), generator=source("generator"), controller=source("controller"),
+        state_lower=(p_range[0], theta_range[0]), state_upper=(p_range[1], theta_range[1]),
+        settings=dataclasses.replace(taxi.settings, search=search, **(settings or {})), **fields,
+    )  # fmt: skip
 
 
 def network_conventions(f):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import (
+    flags_problem,
     flux_note,
     grid_option,
     network_conventions,
@@ -23,7 +23,7 @@ from verigan.cli._options import (
 from verigan.optimize.search import Search
 from verigan.pipeline.bounds_stage import fill_bounds_file
 from verigan.pipeline.networks import load_networks
-from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, NetworkSource, Problem, embedded_problem
+from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, embedded_problem
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
@@ -71,32 +71,6 @@ def _check_options(*, out: Path, **values) -> None:
 
 def _show(value) -> str:
     return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in np.atleast_1d(value))
-
-
-def _problem(network, generator, controller, normalization, input_scale, coeffs, image_scale, image_shift,
-             latent_bound, grid, p_range, theta_range, search) -> Problem:  # fmt: skip
-    """The problem the flags describe: the taxi problem with these networks, grid, latent box and search."""
-
-    def source(path):
-        return None if path is None else NetworkSource(str(path), normalization, input_scale and tuple(input_scale))
-
-    given = {"network": network, "generator": generator, "controller": controller}
-    return dataclasses.replace(
-        TAXI,
-        source=" ".join(["verigan bounds", *(f"--{k} {v}" for k, v in given.items() if v is not None)]),
-        name="verigan bounds",
-        network=source(network),
-        generator=source(generator),
-        controller=None if controller is None else NetworkSource(str(controller), normalization),
-        image_scale=image_scale,
-        image_shift=image_shift,
-        coeffs=tuple(coeffs),
-        latent_bound=latent_bound,
-        state_lower=(p_range[0], theta_range[0]),
-        state_upper=(p_range[1], theta_range[1]),
-        grid=tuple(grid),
-        settings=dataclasses.replace(TAXI.settings, search=search),
-    )
 
 
 TAXI = embedded_problem()
@@ -189,8 +163,11 @@ def cli(
         raise InputError("give either --network, or --generator and --controller")
     if network is None and (generator is None or controller is None):
         raise InputError("--generator and --controller go together")
-    problem = _problem(network, generator, controller, nnet_normalization, input_scale, coeffs, image_scale,
-                       image_shift, latent_bound, grid, p_range, theta_range, search)  # fmt: skip
+    problem = flags_problem(
+        "verigan bounds", {"network": network, "generator": generator, "controller": controller}, nnet_normalization,
+        input_scale, p_range=p_range, theta_range=theta_range, search=search, image_scale=image_scale,
+        image_shift=image_shift, coeffs=tuple(coeffs), latent_bound=latent_bound, grid=tuple(grid),
+    )  # fmt: skip
     for path in (network, generator, controller):
         if path is not None:
             flux_note(path, nnet_normalization)

@@ -24,6 +24,7 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import (
+    flags_problem,
     flux_note,
     grid_option,
     initial_region_options,
@@ -37,7 +38,7 @@ from verigan.cli._options import (
 )
 from verigan.optimize.search import Search
 from verigan.pipeline.networks import load_networks
-from verigan.pipeline.problem import PAPER_COEFFS, NetworkSource, Problem, ReachSettings, embedded_problem
+from verigan.pipeline.problem import PAPER_COEFFS, Problem, ReachSettings, embedded_problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability
 
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
@@ -246,24 +247,13 @@ def cli(
         method, steps_per_edge, math.inf if budget is None else budget, max_level, batch=batch, margin=margin,
         search=search.replace(**sub) if sub else None,
     )  # fmt: skip
-    problem = dataclasses.replace(
-        TAXI,
-        source="verigan reach" if network_path is None else f"verigan reach --network {network_path}",
-        name="verigan reach",
-        generator=None,
-        controller=None,
-        network=None if network_path is None else NetworkSource(str(network_path), nnet_normalization, input_scale),
-        coeffs=tuple(coeffs),
-        latent_bound=latent_bound,
-        state_lower=(p_range[0], theta_range[0]),
-        state_upper=(p_range[1], theta_range[1]),
-        grid=TAXI.grid if grid is None else tuple(grid),
-        initial_lower=(init_p[0], init_theta[0]),
-        initial_upper=(init_p[1], init_theta[1]),
-        max_steps=max_steps,
-        settings=dataclasses.replace(TAXI.settings, search=search, grid_exit=grid_exit),
+    problem = flags_problem(
+        "verigan reach", {"network": network_path}, nnet_normalization, input_scale, p_range=p_range,
+        theta_range=theta_range, search=search, settings={"grid_exit": grid_exit}, coeffs=tuple(coeffs),
+        latent_bound=latent_bound, grid=TAXI.grid if grid is None else tuple(grid),
+        initial_lower=(init_p[0], init_theta[0]), initial_upper=(init_p[1], init_theta[1]), max_steps=max_steps,
         reach=reach,
-    )
+    )  # fmt: skip
     net = None
     if network_path is not None and (refine or method != "paper" or bounds_path is None):
         flux_note(network_path, nnet_normalization)
