@@ -9,6 +9,8 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import _parse_numbers, flux_note, load_network, network_conventions, network_sha256, write_npy
+from verigan.pipeline.networks import read_network
+from verigan.pipeline.problem import NetworkSource, network_format
 
 
 @click.group()
@@ -65,29 +67,24 @@ def eval_(file, inputs, out, dtype, nnet_normalization, input_scale):
     click.echo(f"wrote {out} {y.shape}")
 
 
-FORMATS = (".nnet", ".onnx", ".pt", ".pth")
-
-
 def save_network(net, path: Path, dtype: str = "float64") -> None:
     """Write ``net`` in the format named by the extension of ``path`` (.nnet, .onnx, .pt)."""
-    suffix = path.suffix.lower()
-    if suffix == ".nnet":
+    fmt = network_format(path)
+    if fmt == ".nnet":
         from verigan.networks.nnet import save_nnet
 
         if net.domain is not None:  # NNet has no infinite bounds; ±float64 max clips no finite input
             big = np.finfo(np.float64).max
             net = net.with_domain(np.maximum(net.domain[0], -big), np.minimum(net.domain[1], big))
         save_nnet(net, path)
-    elif suffix == ".onnx":
+    elif fmt == ".onnx":
         from verigan.networks.onnx import save_onnx
 
         save_onnx(net, path, dtype=dtype)
-    elif suffix in (".pt", ".pth"):
+    else:
         from verigan.networks.torch import save_pt
 
         save_pt(net, path, dtype=dtype)
-    else:
-        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
 
 
 _DTYPE_OPTION = click.option(
@@ -111,8 +108,7 @@ def convert(source, target, dtype, nnet_normalization, input_scale):
     so .nnet -> .onnx (float64) -> .nnet keeps every weight bit-exact. A .pt file is a plain Linear/ReLU
     stack: transforms are folded in and a domain becomes an exact ReLU clip layer.
     """
-    if target.suffix.lower() not in FORMATS:
-        raise InputError(f"{target}: unknown network format {target.suffix!r} (expected .nnet, .onnx or .pt)")
+    network_format(target)
     if target.resolve() == source.resolve():
         raise InputError(f"{target}: is IN itself; give another OUT")
     net = load_network(source, nnet_normalization, input_scale)
@@ -184,8 +180,7 @@ def compose(
     """
     from verigan.networks.compose import compose as compose_networks
 
-    if out.suffix.lower() not in FORMATS:
-        raise InputError(f"{out}: unknown network format {out.suffix!r} (expected .nnet, .onnx or .pt)")
+    network_format(out)
     g = _load_part(generator, "generator", generator_normalization, generator_input_scale)
     c = _load_part(controller, "controller", controller_normalization, None)
     net = compose_networks(
@@ -202,8 +197,6 @@ def compose(
 
 def _load_part(path: Path, role: str, normalization: str, input_scale):
     """`load_network` for one part of a composition, with the Flux note naming this command's options."""
-    from verigan.pipeline.networks import NetworkSource, read_network
-
     scale = " --generator-input-scale 1 1 6.366468343804353 17.248858791583547" if role == "generator" else ""
     flux_note(path, normalization, f"--{role}-normalization ignore{scale}")
     return read_network(NetworkSource(str(path), normalization, input_scale and tuple(input_scale)))

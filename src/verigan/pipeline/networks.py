@@ -12,7 +12,7 @@ import numpy as np
 
 from verigan._errors import InputError, ProblemError, VeriganError
 from verigan.networks.network import Network
-from verigan.pipeline.problem import NetworkSource, Problem
+from verigan.pipeline.problem import NetworkSource, Problem, network_format
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,19 +44,17 @@ def read_network(source: NetworkSource) -> Network:
     if source.embedded:
         return embedded.load_embedded(source.file)
     path = Path(source.file)
-    suffix = path.suffix.lower()
-    if suffix == ".nnet":
+    fmt = network_format(path)
+    if fmt == ".nnet":
         return load_nnet(path, normalization=source.nnet_normalization, input_scale=source.input_scale)
-    if suffix == ".onnx":
+    if fmt == ".onnx":
         from verigan.networks.onnx import load_onnx
 
         net = load_onnx(path)
-    elif suffix in (".pt", ".pth"):
+    else:
         from verigan.networks.torch import load_pt
 
         net = load_pt(path)
-    else:
-        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
     return net if source.input_scale is None else scale_inputs(net, source.input_scale, source=path)
 
 

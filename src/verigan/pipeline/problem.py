@@ -61,7 +61,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from verigan._errors import ProblemError
+from verigan._errors import InputError, ProblemError
 from verigan.optimize.search import Search, SearchError
 from verigan.reach.cells import RUNWAY_SAFE_LOWER, RUNWAY_SAFE_UPPER
 from verigan.reach.dynamics import PAPER_COEFFS as PAPER_COEFFS
@@ -83,6 +83,18 @@ class NetworkSource:
     @property
     def embedded(self) -> bool:
         return self.file.startswith(EMBEDDED)
+
+
+FORMATS = (".nnet", ".onnx", ".pt", ".pth")
+"""The network file formats, by extension (.pth is .pt)."""
+
+
+def network_format(path) -> str:
+    """The format of a network file by its extension: ".nnet", ".onnx" or ".pt"; one error line for any other."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
+    return ".pt" if suffix == ".pth" else suffix
 
 
 @dataclass(frozen=True)
@@ -530,7 +542,7 @@ class _Checker:
                 p = self.path.parent / p
             if not p.is_file():
                 raise self.fail(key, f"network file {p} not found")
-            if p.suffix.lower() not in (".nnet", ".onnx", ".pt", ".pth"):
+            if p.suffix.lower() not in FORMATS:
                 raise self.fail(key, f"{p}: unknown network format {p.suffix!r} (.nnet, .onnx or .pt)")
             file = str(p)
         norm = value.get("nnet_normalization", "apply")
