@@ -27,7 +27,7 @@ import numpy as np
 from verigan.networks import load_nnet
 from verigan.networks.embedded import embedded_controller, embedded_generator
 from verigan.observations.datasets import read_h5
-from verigan.pipeline.run import SIM_DURATION, SIM_STARTS_P
+from verigan.pipeline.simulate_stage import SIM_DURATION, SIM_STARTS_P
 from verigan.recall import certified_distance, latent_box
 from verigan.simulate.trajectories import PAPER_COEFFS, generated_observer, rendered_observer, simulate
 

@@ -9,8 +9,8 @@ import pytest
 from tests._shared import published
 from tests.pipeline._fixtures import write_networks, write_problem
 from verigan._errors import ProblemError
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import Settings, embedded_problem, load_problem
-from verigan.pipeline.run import load_networks
 
 
 def test_defaults_match_the_embedded_problem(tmp_path):

@@ -18,7 +18,8 @@ from tests.pipeline._fixtures import write_problem
 from verigan._errors import DependencyError, InputError, ProblemError
 from verigan.optimize import control_bounds
 from verigan.pipeline import load_problem, run
-from verigan.pipeline.run import cells, load_networks
+from verigan.pipeline.bounds_stage import cells
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.store import Store
 from verigan.reach.cells import load_bounds
 
@@ -135,7 +136,7 @@ def test_example_user_dynamics_is_slower_than_the_taxi(tmp_path):
     write_problem(folder)
     (folder / "slow.py").write_text(Path("examples/slow_taxi.py").read_text())
     problem = load_problem(write_problem(folder, 'dynamics = "slow.py:successor_boxes"'))
-    from verigan.pipeline.run import user_successor_boxes
+    from verigan.pipeline.reach_stage import user_successor_boxes
     from verigan.reach.dynamics import successor_boxes
 
     lower, upper = cells(problem)

@@ -11,15 +11,11 @@ import time
 from pathlib import Path
 
 from verigan._errors import InputError
-from verigan.pipeline.bounds_stage import cells as cells
 from verigan.pipeline.bounds_stage import compute_bounds, save_bounds
-from verigan.pipeline.networks import load_networks as load_networks
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability, save_reach
-from verigan.pipeline.reach_stage import user_successor_boxes as user_successor_boxes
 from verigan.pipeline.recall_stage import compute_recall
-from verigan.pipeline.simulate_stage import SIM_DURATION as SIM_DURATION
-from verigan.pipeline.simulate_stage import SIM_STARTS_P as SIM_STARTS_P
 from verigan.pipeline.simulate_stage import simulations
 from verigan.pipeline.store import Progress, Store, no_progress, write_bytes_atomic
 from verigan.pipeline.summary import json_default, summary_of
