@@ -245,7 +245,7 @@ def cli(
     sub = {k: v for k, v in {"tol": sub_tol, "max_splits": sub_max_splits}.items() if v is not None}
     reach = ReachSettings(
         method, steps_per_edge, math.inf if budget is None else budget, max_level, batch=batch, margin=margin,
-        search=search.replace(**sub) if sub else None,
+        search=search.replace(**sub) if sub and method != "paper" else None,  # --sub-* only for refinement
     )  # fmt: skip
     problem = flags_problem(
         "verigan reach", {"network": network_path}, nnet_normalization, input_scale, p_range=p_range,
