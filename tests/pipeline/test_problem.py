@@ -9,8 +9,8 @@ import pytest
 from tests._shared import published
 from tests.pipeline._fixtures import write_networks, write_problem
 from verigan._errors import ProblemError
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import Settings, embedded_problem, load_problem
-from verigan.pipeline.run import load_networks
 
 
 def test_defaults_match_the_embedded_problem(tmp_path):
@@ -161,3 +161,10 @@ def test_dimensions_must_chain(tmp_path, rng):
         with pytest.raises(ProblemError, match=message) as e:
             load_networks(load_problem(path))
         assert str(path) in str(e.value)
+
+
+def test_a_problem_missing_a_network_is_one_error():
+    import dataclasses
+
+    with pytest.raises(ProblemError, match="embedded: no generator"):
+        load_networks(dataclasses.replace(embedded_problem(), generator=None))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from pathlib import Path
@@ -56,6 +57,58 @@ def workers_option(help: str):
         show_default=f"the cores this process may use, {available_cores()} here",
         help=help,
     )
+
+
+def grid_option(default=None, type=int, help: str | None = "Cells per state axis."):
+    """``--grid N_P N_THETA``: the cells per state axis (``default`` shown when given)."""
+    return click.option(
+        "--grid", nargs=2, type=type, default=default, show_default=default is not None, metavar="N_P N_THETA",
+        help=help,
+    )  # fmt: skip
+
+
+def _pair(name: str, default, help: str):
+    return click.option(name, nargs=2, type=float, default=default, show_default=True, metavar="LO HI", help=help)
+
+
+def state_box_options(f):
+    """``--p-range LO HI`` and ``--theta-range LO HI``: the state box the grid covers (the taxi problem's)."""
+    from verigan.pipeline.problem import embedded_problem
+
+    lo, hi = embedded_problem().state_lower, embedded_problem().state_upper
+    f = _pair("--theta-range", (lo[1], hi[1]), "Heading error θ covered by the grid (degrees).")(f)
+    return _pair("--p-range", (lo[0], hi[0]), "Crosstrack error p covered by the grid (m).")(f)
+
+
+def initial_region_options(f):
+    """``--init-p LO HI`` and ``--init-theta LO HI``: the P2 initial region (the taxi problem's)."""
+    from verigan.pipeline.problem import embedded_problem
+
+    lo, hi = embedded_problem().initial_lower, embedded_problem().initial_upper
+    f = _pair("--init-theta", (lo[1], hi[1]), "P2 initial region, heading error θ (degrees).")(f)
+    return _pair("--init-p", (lo[0], hi[0]), "P2 initial region, crosstrack error p (m).")(f)
+
+
+def flags_problem(command: str, networks: dict, nnet_normalization, input_scale, *, p_range, theta_range, search,
+                  settings: dict | None = None, **fields):  # fmt: skip
+    """The taxi problem a command's flags describe: the networks given (key -> path, read with the conventions
+    flags; the controller without ``--input-scale``), the state box ``p_range`` × ``theta_range``, the search
+    and other ``settings``; ``fields`` replace the rest. Its source names the command and its networks."""
+    from verigan.pipeline.problem import NetworkSource, embedded_problem
+
+    taxi, given = embedded_problem(), {k: v for k, v in networks.items() if v is not None}
+    scale = input_scale and tuple(input_scale)
+
+    def source(key):
+        path, scaled = networks.get(key), key != "controller"
+        return None if path is None else NetworkSource(str(path), nnet_normalization, scale if scaled else None)
+
+    return dataclasses.replace(
+        taxi, source=" ".join([command, *(f"--{k} {v}" for k, v in given.items())]), name=command,
+        network=source("network"), generator=source("generator"), controller=source("controller"),
+        state_lower=(p_range[0], theta_range[0]), state_upper=(p_range[1], theta_range[1]),
+        settings=dataclasses.replace(taxi.settings, search=search, **(settings or {})), **fields,
+    )  # fmt: skip
 
 
 def network_conventions(f):
@@ -123,49 +176,27 @@ def _parse_numbers(ctx, param, value):
 
 
 def load_network(path, nnet_normalization="apply", input_scale=None):
-    """Load a network by extension (.nnet, .onnx, .pt) with the CLI's conventions, or the shipped one for
-    ``embedded:NAME`` (read with its own conventions); warn on the Flux trap."""
+    """`verigan.pipeline.networks.read_network`: a network by extension (.nnet, .onnx, .pt) with the CLI's
+    conventions, or the shipped one for ``embedded:NAME``; warn on the Flux trap (`flux_note`)."""
+    from verigan.pipeline.networks import NetworkSource, read_network
+
+    flux_note(path, nnet_normalization)
+    return read_network(NetworkSource(str(path), nnet_normalization, input_scale and tuple(input_scale)))
+
+
+def flux_note(path, nnet_normalization: str, options: str = "") -> None:
+    """A note on stderr when an .nnet file written by the Flux converter is read with standard semantics (the
+    paper read such files otherwise); ``options``: how this command says so, if not the usual flags."""
     from verigan.networks import embedded, nnet
 
-    if embedded.is_embedded(path):
-        return embedded.load_embedded(path)
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".nnet":
-        if nnet_normalization == "apply" and any("Flux" in c for c in nnet.read_header_comments(path)):
-            click.echo(
-                f"note: {path} was written by the Flux converter; the paper read such files with "
-                "--nnet-normalization ignore --input-scale 1 1 6.366468343804353 17.248858791583547",
-                err=True,
-            )
-        return nnet.load_nnet(path, normalization=nnet_normalization, input_scale=input_scale)
-    if suffix == ".onnx":
-        from verigan.networks import onnx as onnx_io
-
-        net = onnx_io.load_onnx(path)
-    elif suffix in (".pt", ".pth"):
-        from verigan.networks import torch as torch_io
-
-        net = torch_io.load_pt(path)
-    else:
-        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
-    if input_scale is not None:
-        net = nnet.scale_inputs(net, input_scale, source=path)
-    return net
-
-
-def control_network(net, coeffs, source):
-    """The network (z1, z2, p, θ) -> φ that the control bounds bound: a one-output network as it is, a
-    two-output one (p̂, θ̂) with the steering law ``coeffs`` folded in; one error line otherwise."""
-    from verigan.pipeline.networks import fold_control_law
-
-    if net.n_inputs != 4:
-        raise InputError(f"{source}: takes {net.n_inputs} inputs, expected 4 (z1, z2, p, θ)")
-    if net.n_outputs == 2:
-        return fold_control_law(net, coeffs)
-    if net.n_outputs != 1:
-        raise InputError(f"{source}: has {net.n_outputs} outputs, expected 2 (p̂, θ̂) or 1 (φ)")
-    return net
+    if embedded.is_embedded(path) or path.suffix.lower() != ".nnet" or nnet_normalization != "apply":
+        return
+    if any("Flux" in c for c in nnet.read_header_comments(path)):
+        options = options or "--nnet-normalization ignore --input-scale 1 1 6.366468343804353 17.248858791583547"
+        click.echo(
+            f"note: {path} was written by the Flux converter; the paper read such files with {options}", err=True
+        )
 
 
 def network_sha256(path) -> str:

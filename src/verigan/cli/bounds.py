@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -11,20 +10,20 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import (
-    control_network,
-    load_network,
+    flags_problem,
+    flux_note,
+    grid_option,
     network_conventions,
-    network_sha256,
     progress_bar,
     require_finite,
     search_options,
+    state_box_options,
     workers_option,
 )
 from verigan.optimize.search import Search
 from verigan.pipeline.bounds_stage import fill_bounds_file
-from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, NetworkSource, Problem, embedded_problem
-
-BOUNDS_VERSION = 7
+from verigan.pipeline.networks import load_networks
+from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, embedded_problem
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
@@ -74,31 +73,6 @@ def _show(value) -> str:
     return " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in np.atleast_1d(value))
 
 
-def _problem(network, generator, controller, normalization, input_scale, coeffs, image_scale, image_shift,
-             latent_bound, grid, p_range, theta_range, search) -> Problem:  # fmt: skip
-    """The problem the flags describe: the taxi problem with these networks, grid, latent box and search."""
-
-    def source(path):
-        return None if path is None else NetworkSource(str(path), normalization, input_scale and tuple(input_scale))
-
-    return dataclasses.replace(
-        TAXI,
-        source="verigan bounds",
-        name="verigan bounds",
-        network=source(network),
-        generator=source(generator),
-        controller=None if controller is None else NetworkSource(str(controller), normalization),
-        image_scale=image_scale,
-        image_shift=image_shift,
-        coeffs=tuple(coeffs),
-        latent_bound=latent_bound,
-        state_lower=(p_range[0], theta_range[0]),
-        state_upper=(p_range[1], theta_range[1]),
-        grid=tuple(grid),
-        settings=dataclasses.replace(TAXI.settings, search=search),
-    )
-
-
 TAXI = embedded_problem()
 """The paper's taxi problem: the defaults of the options that describe one."""
 
@@ -126,23 +100,8 @@ TAXI = embedded_problem()
 )
 @click.option("--image-shift", type=float, default=TAXI.image_shift, show_default=True)
 @click.option("--latent-bound", type=float, default=TAXI.latent_bound, show_default=True, help="Latent box [-b, b]².")
-@click.option("--grid", nargs=2, type=int, default=(128, 128), show_default=True, metavar="N_P N_THETA")
-@click.option(
-    "--p-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
-    show_default=True,
-    metavar="P0 P1",
-)
-@click.option(
-    "--theta-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
-    show_default=True,
-    metavar="T0 T1",
-)
+@grid_option(default=(128, 128), help=None)
+@state_box_options
 @click.option("--cells", "cells", default=None, metavar="P0:P1,T0:T1", help="Only these cell index ranges.")
 @search_options(Search())
 @workers_option("Processes, each with one BLAS thread, working on chunks of --chunk cells.")
@@ -202,33 +161,26 @@ def cli(
         require_ray(ray_address)
     if (network is None) == (generator is None and controller is None):
         raise InputError("give either --network, or --generator and --controller")
-    if network is None:
-        if generator is None or controller is None:
-            raise InputError("--generator and --controller go together")
-        from verigan.networks.compose import compose
-
-        g = load_network(generator, nnet_normalization, input_scale)
-        c = load_network(controller, nnet_normalization, None)
-        net = compose(g, c, image_scale=image_scale, image_shift=image_shift)
-        sources = {
-            "generator": str(generator),
-            "generator_sha256": network_sha256(generator),
-            "controller": str(controller),
-            "controller_sha256": network_sha256(controller),
-        }
-    else:
-        net = load_network(network, nnet_normalization, input_scale)
-        sources = {"network": str(network), "network_sha256": network_sha256(network)}
-    n_outputs = net.n_outputs
-    net = control_network(net, coeffs, network or f"{generator} ∘ {controller}")
+    if network is None and (generator is None or controller is None):
+        raise InputError("--generator and --controller go together")
+    problem = flags_problem(
+        "verigan bounds", {"network": network, "generator": generator, "controller": controller}, nnet_normalization,
+        input_scale, p_range=p_range, theta_range=theta_range, search=search, image_scale=image_scale,
+        image_shift=image_shift, coeffs=tuple(coeffs), latent_bound=latent_bound, grid=tuple(grid),
+    )  # fmt: skip
+    for path in (network, generator, controller):
+        if path is not None:
+            flux_note(path, nnet_normalization)
+    nets = load_networks(problem, one_output_is_phi=True)
+    sources = {}
+    for name, source in nets.sources.items():
+        sources.update({name: source["file"], f"{name}_sha256": source["sha256"]})
     n_p, n_t = grid
-    problem = _problem(network, generator, controller, nnet_normalization, input_scale, coeffs, image_scale,
-                       image_shift, latent_bound, grid, p_range, theta_range, search)  # fmt: skip
     settings = {
         **sources,
         "nnet_normalization": nnet_normalization,
         "input_scale": list(input_scale) if input_scale else None,
-        "coeffs": list(coeffs) if n_outputs == 2 else None,
+        "coeffs": list(coeffs) if nets.outputs == 2 else None,
         "image_scale": image_scale if generator else None,
         "image_shift": image_shift if generator else None,
         "latent_bound": latent_bound,
@@ -254,7 +206,7 @@ def cli(
             bar.update(task, total=todo)
 
         state = fill_bounds_file(
-            out, problem, net, selection=selection, settings=settings, chunk=chunk,
+            out, problem, nets.control, selection=selection, settings=settings, chunk=chunk,
             workers=workers, ray_address=ray_address, on_start=on_start, progress=lambda n: bar.advance(task, n),
         )  # fmt: skip
     if counts[0]:

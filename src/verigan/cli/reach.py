@@ -10,9 +10,11 @@ clamped overlaps); ``subcell`` and ``unrolled`` refine it with the network (`ver
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -22,17 +24,22 @@ import numpy as np
 
 from verigan._errors import InputError
 from verigan.cli._options import (
-    control_network,
-    load_network,
+    flags_problem,
+    flux_note,
+    grid_option,
+    initial_region_options,
     network_conventions,
     network_sha256,
     require_finite,
     search_options,
+    state_box_options,
     workers_option,
     write_npz,
 )
 from verigan.optimize.search import Search
-from verigan.pipeline.problem import PAPER_COEFFS, embedded_problem
+from verigan.pipeline.networks import load_networks
+from verigan.pipeline.problem import MAX_GRAPH_LEVEL, MAX_PIECES, PAPER_COEFFS, Problem, ReachSettings, embedded_problem
+from verigan.pipeline.reach_stage import reachability, refined_reachability
 
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 
@@ -56,24 +63,7 @@ TAXI = embedded_problem()
     type=click.Path(path_type=Path),
     help="Where to write the results (.npz); figures go beside it.",
 )
-@click.option(
-    "--init-p",
-    nargs=2,
-    type=float,
-    default=(TAXI.initial_lower[0], TAXI.initial_upper[0]),
-    show_default=True,
-    metavar="LO HI",
-    help="P2 initial region, crosstrack error p (m).",
-)
-@click.option(
-    "--init-theta",
-    nargs=2,
-    type=float,
-    default=(TAXI.initial_lower[1], TAXI.initial_upper[1]),
-    show_default=True,
-    metavar="LO HI",
-    help="P2 initial region, heading error θ (degrees).",
-)
+@initial_region_options
 @click.option(
     "--max-steps", type=click.IntRange(min=0), default=TAXI.max_steps, show_default=True, help="P2 steps (1 s each)."
 )
@@ -152,6 +142,22 @@ TAXI = embedded_problem()
     help="subcell/unrolled: finest sub-cells, 2^L × 2^L per cell.",
 )
 @click.option(
+    "--graph-level",
+    type=click.IntRange(min=0, max=MAX_GRAPH_LEVEL),
+    default=None,
+    help="subcell/unrolled: the graph's nodes are sub-cells, 2^G × 2^G per cell, each with its cell's bounds "
+    "[default: the finest up to 2 whose edges fit].",
+)
+@click.option(
+    "--pieces",
+    nargs=2,
+    type=click.IntRange(min=1, max=MAX_PIECES),
+    default=ReachSettings.pieces,
+    show_default=True,
+    metavar="NT NF",
+    help="subcell/unrolled: each step taken in NT heading × NF steering pieces (1 1: the corner rule's one box).",
+)
+@click.option(
     "--batch",
     type=click.IntRange(min=1),
     default=256,
@@ -170,31 +176,8 @@ TAXI = embedded_problem()
     default=None,
     help="subcell/unrolled: --max-splits for sub-cells and carried boxes [default: --max-splits].",
 )
-@click.option(
-    "--grid",
-    "grid_shape",
-    nargs=2,
-    type=click.IntRange(min=1),
-    default=None,
-    metavar="N_P N_THETA",
-    help="With --network and no --bounds: the grid (as `verigan bounds`).",
-)
-@click.option(
-    "--p-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[0], TAXI.state_upper[0]),
-    show_default=True,
-    metavar="LO HI",
-)
-@click.option(
-    "--theta-range",
-    nargs=2,
-    type=float,
-    default=(TAXI.state_lower[1], TAXI.state_upper[1]),
-    show_default=True,
-    metavar="LO HI",
-)
+@grid_option(type=click.IntRange(min=1), help="With --network and no --bounds: the grid (as `verigan bounds`).")
+@state_box_options
 @workers_option("Processes for the network's bounds.")
 @click.option(
     "--store",
@@ -223,10 +206,12 @@ def cli(
     steps_per_edge,
     budget,
     max_level,
+    graph_level,
+    pieces,
     batch,
     sub_tol,
     sub_max_splits,
-    grid_shape,
+    grid,
     p_range,
     theta_range,
     workers,
@@ -260,9 +245,9 @@ def cli(
         raise InputError(f"--method {method} needs --network (it bounds sub-cells and boxes with it)")
     if method != "paper" and refine:
         raise InputError("--refine goes with --method paper (subcell and unrolled refine by themselves)")
-    if bounds_path is None and grid_shape is None:
+    if bounds_path is None and grid is None:
         raise InputError("--network without --bounds needs --grid N_P N_THETA")
-    if bounds_path is not None and grid_shape is not None:
+    if bounds_path is not None and grid is not None:
         raise InputError("--grid goes with --network alone (a --bounds table has its own grid)")
     require_finite(p_range=p_range, theta_range=theta_range)
     if not (p_range[0] < p_range[1] and theta_range[0] < theta_range[1]):
@@ -275,55 +260,56 @@ def cli(
     require_finite(margin=margin, coeffs=coeffs, latent_bound=latent_bound)
     if (refine or network_path is not None) and not latent_bound > 0:
         raise InputError(f"--network needs --latent-bound > 0, got {latent_bound}")
-    bounds_fn = net = None
+    sub = {k: v for k, v in {"tol": sub_tol, "max_splits": sub_max_splits}.items() if v is not None}
+    reach = ReachSettings(
+        method, steps_per_edge, math.inf if budget is None else budget, max_level, graph_level=graph_level,
+        pieces=tuple(pieces), batch=batch, margin=margin,
+        search=search.replace(**sub) if sub and method != "paper" else None,  # --sub-* only for refinement
+    )  # fmt: skip
+    problem = flags_problem(
+        "verigan reach", {"network": network_path}, nnet_normalization, input_scale, p_range=p_range,
+        theta_range=theta_range, search=search, settings={"grid_exit": grid_exit}, coeffs=tuple(coeffs),
+        latent_bound=latent_bound, grid=TAXI.grid if grid is None else tuple(grid),
+        initial_lower=(init_p[0], init_theta[0]), initial_upper=(init_p[1], init_theta[1]), max_steps=max_steps,
+        reach=reach,
+    )  # fmt: skip
+    net = None
     if network_path is not None and (refine or method != "paper" or bounds_path is None):
-        net = control_network(load_network(network_path, nnet_normalization, input_scale), coeffs, network_path)
-    if net is not None and (method != "paper" or bounds_path is None):
-        bounds_fn = _stored_bounds(
-            net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers,
-            store_dir or out.with_name(f"{out.stem}_store"),
-        )  # fmt: skip
-    try:
-        _reach(locals())
-    finally:
-        if bounds_fn is not None:
-            bounds_fn.close()
+        flux_note(network_path, nnet_normalization)
+        net = load_networks(problem, one_output_is_phi=True).control
+    store = store_dir or out.with_name(f"{out.stem}_store")
+    stored = net is not None and (method != "paper" or bounds_path is None)
+    with _stored_bounds(problem, net, store, workers) if stored else contextlib.nullcontext() as bounds_fn:
+        _reach(problem, bounds_path, bounds_fn, net, out, budget, refine, max_cells, figures)
 
 
-def _reach(a: dict) -> None:
-    """The body of `cli` (its arguments by name), so that the worker pool is always closed."""
-    from verigan.reach import analysis, p2
-    from verigan.reach.cells import load_bounds
+def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, refine, max_cells, figures) -> None:
+    """The body of `cli`, inside the worker pool's lifetime: the table, `reach_stage.reachability` (and
+    `reach_stage.refined_reachability`), the report lines, ``--out`` and the figures."""
+    from verigan.reach import analysis
+    from verigan.reach.cells import Grid, load_bounds
 
-    bounds_path, network_path, bounds_fn, method, out = (
-        a["bounds_path"], a["network_path"], a["bounds_fn"], a["method"], a["out"]
-    )  # fmt: skip
-    init_p, init_theta, grid_exit, margin, max_steps = (
-        a["init_p"], a["init_theta"], a["grid_exit"], a["margin"], a["max_steps"]
-    )  # fmt: skip
+    network_path = None if problem.network is None else Path(problem.network.file)
     if bounds_path is not None:
         bounds = load_bounds(bounds_path)
         grid, table = bounds.grid, bounds.table
     else:
-        grid, table = _table_from_network(bounds_fn, a["grid_shape"], a["p_range"], a["theta_range"])
-    part = table.partition
+        grid, table = _table_from_network(bounds_fn, Grid(*problem.edges()))
     (p_lo, t_lo), (p_hi, t_hi) = grid.domain
-    if init_p[1] < p_lo or init_p[0] > p_hi or init_theta[1] < t_lo or init_theta[0] > t_hi:
+    (ip0, it0), (ip1, it1) = problem.initial_lower, problem.initial_upper
+    if ip1 < p_lo or ip0 > p_hi or it1 < t_lo or it0 > t_hi:
         raise InputError(
-            f"--init-p {init_p[0]:g} {init_p[1]:g} --init-theta {init_theta[0]:g} {init_theta[1]:g}: "
+            f"--init-p {ip0:g} {ip1:g} --init-theta {it0:g} {it1:g}: "
             f"the initial region lies outside the grid of {bounds_path} "
             f"(p ∈ [{p_lo:g}, {p_hi:g}] m, θ ∈ [{t_lo:g}, {t_hi:g}]°)"
         )
+    grid_exit, max_steps, margin = problem.settings.grid_exit, problem.max_steps, problem.reach.margin
     start = time.perf_counter()
-    graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
-    initial_lower, initial_upper = (init_p[0], init_theta[0]), (init_p[1], init_theta[1])
-    reached = analysis.solve(
-        graph, part, part.off_runway(), initial_lower, initial_upper, max_steps=max_steps, unusable=unusable
-    )
-    r1, r2 = reached.p1, reached.p2
-    init = p2.initial_set(part, initial_lower, initial_upper, grid_exit=grid_exit)
+    reached = reachability(problem, table)
     seconds = time.perf_counter() - start
-    results = analysis.reach_arrays(reached, grid, initial_lower, initial_upper, max_steps=max_steps, margin=margin)
+    graph, unusable, r1, r2 = reached.graph, reached.unusable, reached.p1, reached.p2
+    init = (problem.initial_lower, problem.initial_upper)
+    results = analysis.reach_arrays(reached, grid, *init, max_steps=max_steps, margin=margin)
     if bounds_path is not None:
         results["bounds_file"] = np.str_(str(bounds_path))
         results["bounds_sha256"] = np.str_(hashlib.sha256(bounds_path.read_bytes()).hexdigest())
@@ -361,57 +347,44 @@ def _reach(a: dict) -> None:
         click.echo(
             f"note: the reachable sets reach cells without bounds from step {int(np.argmax(r2.reached_unknown))}"
         )
-    if method != "paper":
-        results.update(_multistep(a, table, init, results))
-
-    refine, latent_bound, search, max_cells = a["refine"], a["latent_bound"], a["search"], a["max_cells"]
+    if problem.reach.method != "paper":
+        results.update(_multistep(problem, table, reached, bounds_fn, budget))
     if refine:
-        results.update(
-            _refine(
-                table,
-                r1,
-                refine,
-                a["net"],
-                network_path,
-                latent_bound,
-                search,
-                max_cells,
-                grid_exit,
-                margin,
-            )
-        )
-
+        results.update(_refine(problem, table, r1, refine, net, network_path, max_cells))
     write_npz(out, results)
     click.echo(f"wrote {out}")
-    if a["figures"]:
+    if figures:
         _figures(out, results)
 
 
-def _stored_bounds(
-    net, network_path, nnet_normalization, input_scale, coeffs, latent_bound, search, workers, store_dir
-):  # fmt: skip
+def _stored_bounds(problem: Problem, net, store_dir: Path, workers: int):
     """The control network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
     from verigan.pipeline.box_bounds import StoredBounds
     from verigan.pipeline.store import Store
 
+    source = problem.network
+    assert source is not None, "only called with --network"
     identity = {
-        "network_sha256": network_sha256(network_path),
-        "nnet_normalization": nnet_normalization,
-        "input_scale": list(input_scale) if input_scale else None,
-        "coeffs": list(coeffs) if net.n_outputs == 1 else None,
+        "network_sha256": network_sha256(source.file),
+        "nnet_normalization": source.nnet_normalization,
+        "input_scale": list(source.input_scale) if source.input_scale else None,
+        "coeffs": list(problem.coeffs) if net.n_outputs == 1 else None,
     }
+    search, latent_bound = problem.settings.search, problem.latent_bound
     return StoredBounds(net, identity, search, latent_bound, Store(store_dir), workers=workers)
 
 
-def _table_from_network(bounds_fn, grid_shape, p_range, theta_range):
+def _table_from_network(bounds_fn, grid):
     """The per-cell control table of the grid, from the network (stored; a rerun finds finished chunks)."""
-    from verigan.reach.cells import ControlTable, Grid, Partition
+    from verigan.cli._options import progress_bar
+    from verigan.reach.cells import ControlTable, Partition
 
-    n_p, n_t = grid_shape
-    grid = Grid(np.linspace(p_range[0], p_range[1], n_p + 1), np.linspace(theta_range[0], theta_range[1], n_t + 1))
-    part = Partition.from_grid(grid)
-    start = time.perf_counter()
-    phi_min, phi_max = _with_bar(bounds_fn, "bounds", part.n_cells, part.lower, part.upper)
+    part, start = Partition.from_grid(grid), time.perf_counter()
+    with progress_bar() as bar:
+        task = bar.add_task("bounds", total=part.n_cells)
+        bounds_fn.progress = lambda k: bar.advance(task, k)
+        phi_min, phi_max = bounds_fn(part.lower, part.upper)
+    bounds_fn.progress = None
     click.echo(
         f"bounds      {part.n_cells} cells: {bounds_fn.found} stored, computed the rest in "
         f"{time.perf_counter() - start:.1f} s",
@@ -422,30 +395,11 @@ def _table_from_network(bounds_fn, grid_shape, p_range, theta_range):
     return grid, table
 
 
-def _with_bar(bounds_fn, label, total, lower, upper):
-    from verigan.cli._options import progress_bar
+def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:
+    """``--method subcell|unrolled``: `reach_stage.refined_reachability`; its arrays, the paper's beside them."""
+    from verigan.reach.analysis import reach_arrays
 
-    with progress_bar() as bar:
-        task = bar.add_task(label, total=total)
-        bounds_fn.progress = lambda k: bar.advance(task, k)
-        try:
-            return bounds_fn(lower, upper)
-        finally:
-            bounds_fn.progress = None
-
-
-def _multistep(a: dict, table, init, paper: dict) -> dict:
-    """``--method subcell|unrolled``: `verigan.reach.multistep.refine_edges`, its figures beside the paper's."""
-    from verigan.reach import multistep
-
-    method, steps, bounds_fn = a["method"], a["steps_per_edge"], a["bounds_fn"]
-    grid = table.partition.grid
-    on = ~paper["off_runway"].ravel()
-    paper_fixed = int(paper["reach"][-1].sum()) if int(paper["converged_step"]) >= 0 else -1
-    start = time.perf_counter()
-    table_search = bounds_fn.search
-    sub = {"tol": a["sub_tol"], "max_splits": a["sub_max_splits"]}
-    bounds_fn.search = table_search.replace(**{k: v for k, v in sub.items() if v is not None})
+    method, steps, max_steps = problem.reach.method, problem.reach.steps_per_edge, problem.max_steps
 
     def progress(d):
         click.echo(
@@ -454,65 +408,43 @@ def _multistep(a: dict, table, init, paper: dict) -> dict:
             err=True,
         )
 
-    from verigan.reach.analysis import usable
-
-    out = multistep.refine_edges(
-        usable(table)[0], bounds_fn, init, steps=steps, max_steps=a["max_steps"], max_level=a["max_level"],
-        grid_exit=a["grid_exit"], margin=a["margin"], batch=a["batch"], budget=a["budget"], progress=progress,
-    )  # fmt: skip
-    seconds = time.perf_counter() - start
-    r1, r2 = out.p1, out.p2
-    shape = grid.shape
-    times = steps * np.arange(r2.reach.shape[0], dtype=np.int64)
-    conv = int(times[r2.converged_step]) if r2.converged_step >= 0 else -1
+    table_search = bounds_fn.search
+    refined = refined_reachability(problem, table, paper, bounds_fn, progress)
+    init = (problem.initial_lower, problem.initial_upper)
+    results = reach_arrays(refined, table.partition.grid, *init, max_steps=max_steps, margin=problem.reach.margin)
+    r1, r2, out = refined.p1, refined.p2, refined.outcome
+    on = ~paper.failure
     edge = f"{steps}-step edges" if steps > 1 else "one-step edges"
+    k, (n_t, n_f) = 1 << out.graph_level, problem.reach.pieces
+    edge += f" over {k} × {k} sub-cells per cell, steps in {n_t} × {n_f} pieces"
     click.echo(
         f"{method:11s} P1 {int(r1.safe[on].sum())} of {int(on.sum())} on-runway cells certified safe "
-        f"({100 * r1.safe[on].mean():.1f}%; paper {int(paper['safe'].ravel()[on].sum())})"
+        f"({100 * r1.safe[on].mean():.1f}%; paper {int(paper.p1.safe[on].sum())})"
     )
     if r2.converged_step >= 0:
+        paper_fixed = int(paper.p2.reach[-1].sum()) if paper.p2.converged_step >= 0 else -1
         click.echo(
-            f"{method:11s} P2 fixed point over {edge}: converged at control step {conv} "
+            f"{method:11s} P2 fixed point over {edge}: converged at control step {int(results['converged_step'])} "
             f"({int(r2.reach[-1].sum())} cells; paper {paper_fixed})"
         )
     else:
-        click.echo(f"{method:11s} P2 over {edge}: not converged within {a['max_steps']} control steps")
+        click.echo(f"{method:11s} P2 over {edge}: not converged within {max_steps} control steps")
     click.echo(
         f"{method:11s} {out.rounds} rounds, {out.boxes} boxes bounded ({bounds_fn.computed} computed, "
-        f"{bounds_fn.found} stored), stopped: {out.stopped}  [{seconds:.1f} s]"
+        f"{bounds_fn.found} stored), stopped: {out.stopped}  [{refined.seconds:.1f} s]"
     )
-    return dict(
-        paper_safe=paper["safe"],
-        paper_reach=paper["reach"],
-        paper_converged_step=paper["converged_step"],
-        safe=r1.safe.reshape(shape),
-        failing=r1.failing.reshape(shape),
-        reach=r2.reach.reshape((-1, *shape)),
-        times=times,
-        converged_step=np.int64(conv),
-        converged_edge=np.int64(r2.converged_step),
-        left_grid=r2.left_grid,
-        reached_unknown=r2.reached_unknown,
-        method=np.str_(method),
-        steps_per_edge=np.int64(steps),
-        level=out.edges.level.reshape(shape),
-        may_fail=out.edges.may_fail.reshape(shape),
-        refine_history=np.array(out.history, dtype=np.int64).reshape(-1, 3),
-        refine_rounds=np.int64(out.rounds),
-        refine_boxes=np.int64(out.boxes),
-        refine_stopped=np.str_(out.stopped),
-        refine_seconds=np.float64(seconds),
-        budget=np.float64(np.nan if a["budget"] is None else a["budget"]),
-        max_level=np.int64(a["max_level"]),
-        engine=np.str_(
-            json.dumps(
-                {
-                    "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
-                    "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
-                }
-            )
-        ),
-    )
+    engine = {
+        "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
+        "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
+    }
+    budget = np.float64(np.nan if budget is None else budget)
+    return {
+        **results,
+        "budget": budget,
+        "max_level": np.int64(problem.reach.max_level),
+        "pieces": np.array(problem.reach.pieces, dtype=np.int64),
+        "engine": np.str_(json.dumps(engine)),
+    }
 
 
 def _figures(out: Path, results: dict) -> None:
@@ -544,22 +476,13 @@ def _figures(out: Path, results: dict) -> None:
         click.echo(f"wrote {out.with_name(f'{out.stem}_{name}')}.png/.pdf")
 
 
-def _refine(
-    table,
-    r1,
-    rounds,
-    net,
-    network_path,
-    latent_bound,
-    search,
-    max_cells,
-    grid_exit,
-    margin,
-) -> dict:
+def _refine(problem: Problem, table, r1, rounds, net, network_path, max_cells) -> dict:
     """``--refine N``: N rounds of `verigan.reach.refine.refine_round` with the control network ``net``, P1
-    after each; timings and shares."""
+    after each (failure: not inside the problem's safe box); timings and shares."""
     from verigan.reach import analysis, p1, refine
 
+    search, latent_bound = problem.settings.search, problem.latent_bound
+    grid_exit, margin = problem.settings.grid_exit, problem.reach.margin
     safe = r1.safe
     shares = [refine.safe_area_share(table.partition, safe)]
     seconds, verified, cells = [], [], [table.partition.n_cells]
@@ -582,7 +505,7 @@ def _refine(
             break
         table = step.table
         graph, _ = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
-        safe = p1.solve(graph, table.partition.off_runway()).safe
+        safe = p1.solve(graph, table.partition.failure(problem.safe_lower, problem.safe_upper)).safe
         shares.append(refine.safe_area_share(table.partition, safe))
         seconds.append(elapsed)
         verified.append(step.verified)
@@ -602,7 +525,7 @@ def _refine(
         refined_phi_min=table.phi_min,
         refined_phi_max=table.phi_max,
         refined_safe=safe,
-        refined_off_runway=part.off_runway(),
+        refined_off_runway=part.failure(problem.safe_lower, problem.safe_upper),
         refine_safe_share=np.array(shares),
         refine_seconds=np.array(seconds),
         refine_verified=np.array(verified, dtype=np.int64),

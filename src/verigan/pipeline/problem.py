@@ -34,7 +34,7 @@ The TOML file (paths relative to the file; every key optional unless said)::
     steps_per_edge = 1                  # unrolled: control steps per graph edge (2 when not given)
     budget = inf                        # seconds of sub-cell refinement
     max_level = 2                       # finest sub-cells: 2^max_level per side
-    graph_level = 2                     # subcell/unrolled: the graph's nodes are sub-cells, 2^graph_level per side
+    graph_level = 2                     # subcell/unrolled: graph nodes are sub-cells, 2^L per side (absent: auto)
     pieces = [2, 8]                     # subcell/unrolled: each step taken in (heading, steering) pieces
 
     [settings]                          # how hard to try (`Settings`); overridable from the command line
@@ -63,7 +63,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from verigan._errors import ProblemError
+from verigan._errors import InputError, ProblemError
 from verigan.optimize.search import Search, SearchError
 from verigan.reach.cells import RUNWAY_SAFE_LOWER, RUNWAY_SAFE_UPPER
 from verigan.reach.dynamics import PAPER_COEFFS as PAPER_COEFFS
@@ -85,6 +85,18 @@ class NetworkSource:
     @property
     def embedded(self) -> bool:
         return self.file.startswith(EMBEDDED)
+
+
+FORMATS = (".nnet", ".onnx", ".pt", ".pth")
+"""The network file formats, by extension (.pth is .pt)."""
+
+
+def network_format(path) -> str:
+    """The format of a network file by its extension: ".nnet", ".onnx" or ".pt"; one error line for any other."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        raise InputError(f"{path}: unknown network format {suffix!r} (expected .nnet, .onnx or .pt)")
+    return ".pt" if suffix == ".pth" else suffix
 
 
 @dataclass(frozen=True)
@@ -139,16 +151,22 @@ class ReachSettings:
 
     ``steps_per_edge`` control steps per edge (unrolled only), ``budget`` seconds of refinement after which no
     new batch of cells starts, ``max_level`` the finest sub-cells (2^max_level per side) bounded by the network,
-    ``graph_level`` the sub-cells (2^graph_level per side, each with its cell's bounds) that are the graph's nodes,
-    ``pieces`` the (heading, steering) pieces each step is taken in (`verigan.reach.multistep.split_step`).
+    ``graph_level`` the sub-cells (2^graph_level per side, each with its cell's bounds) that are the graph's nodes
+    (None: the finest up to 2 whose edges fit), ``pieces`` the (heading, steering) pieces each step is taken in
+    (`verigan.reach.multistep.split_step`), ``batch`` cells refined per round, ``search`` the branch and bound of
+    the sub-cells and carried boxes (None: the table's). ``margin`` widens every successor box outward (m,
+    degrees; 0 is the paper's rule), for every method.
     """
 
     method: str = "paper"
     steps_per_edge: int = 1
     budget: float = math.inf
     max_level: int = 2
-    graph_level: int = 2
+    graph_level: int | None = None
     pieces: tuple[int, int] = (2, 8)
+    batch: int = 256
+    margin: float = 0.0
+    search: Search | None = None
 
 
 @dataclass(frozen=True)
@@ -376,9 +394,11 @@ def _reach_settings(c: _Checker, table: dict, dynamics: str) -> ReachSettings:
     max_level = c.integer(table, "reach.max_level", 2)
     if not 0 <= max_level <= 6:
         raise c.fail("reach.max_level", f"{max_level}: must be between 0 and 6")
-    graph_level = c.integer(table, "reach.graph_level", ReachSettings.graph_level)
-    if not 0 <= graph_level <= MAX_GRAPH_LEVEL:
-        raise c.fail("reach.graph_level", f"{graph_level}: must be between 0 and {MAX_GRAPH_LEVEL}")
+    graph_level = None
+    if "graph_level" in table:
+        graph_level = c.integer(table, "reach.graph_level", 0)
+        if not 0 <= graph_level <= MAX_GRAPH_LEVEL:
+            raise c.fail("reach.graph_level", f"{graph_level}: must be between 0 and {MAX_GRAPH_LEVEL}")
     pieces = c.integers(table, "reach.pieces", 2, list(ReachSettings.pieces))
     if not all(1 <= n <= MAX_PIECES for n in pieces):
         raise c.fail("reach.pieces", f"{pieces[0]} × {pieces[1]}: each must be between 1 and {MAX_PIECES}")
@@ -543,7 +563,7 @@ class _Checker:
                 p = self.path.parent / p
             if not p.is_file():
                 raise self.fail(key, f"network file {p} not found")
-            if p.suffix.lower() not in (".nnet", ".onnx", ".pt", ".pth"):
+            if p.suffix.lower() not in FORMATS:
                 raise self.fail(key, f"{p}: unknown network format {p.suffix!r} (.nnet, .onnx or .pt)")
             file = str(p)
         norm = value.get("nnet_normalization", "apply")

@@ -5,78 +5,59 @@ reach` takes), with the problem's own dynamics when it has one, or refined with 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from verigan._errors import ProblemError, VeriganError
 from verigan.pipeline.problem import Problem, load_dynamics
 from verigan.pipeline.store import write_npz_atomic
+from verigan.reach import analysis, multistep, p2, successors
+from verigan.reach.analysis import ReachResult, RefinedReach
 
 
-def reachability(problem: Problem, table) -> dict:
-    """P1 and P2 from a control table (`verigan.reach.analysis`, as `verigan reach`); the dynamics is the taxi
-    model or the problem's own function."""
-    from verigan.reach import analysis, successors
-
+def reachability(problem: Problem, table) -> ReachResult:
+    """P1 and P2 from a control table (`verigan.reach.analysis`, ``verigan run`` and ``verigan reach`` alike): the
+    failure cells are those not inside the problem's safe box; the dynamics is the taxi model or the problem's
+    own function."""
     part = table.partition
     grid_exit = problem.settings.grid_exit
     unusable = None
     if problem.taxi:
-        graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit)
+        graph, unusable = analysis.taxi_graph(table, grid_exit=grid_exit, margin=problem.reach.margin)
     else:
         lo, hi = user_successor_boxes(problem, part.lower, part.upper, table.phi_min, table.phi_max)
         graph = successors.successor_graph(part, lo, hi, grid_exit=grid_exit)
     failure = part.failure(problem.safe_lower, problem.safe_upper)
-    r = analysis.solve(
+    return analysis.solve(
         graph, part, failure, problem.initial_lower, problem.initial_upper, max_steps=problem.max_steps,
         unusable=unusable,
     )  # fmt: skip
-    return {"graph": r.graph, "p1": r.p1, "p2": r.p2, "failure": r.failure, "unusable": r.unusable, "result": r}
 
 
-def refined_reachability(problem: Problem, table, paper: dict, control, store, bounds_key, workers, progress) -> dict:
-    """P1 and P2 by `verigan.reach.multistep` (``problem.reach``): sub-cell or unrolled edges refined with the
-    network; the paper's verdicts stay beside them (``paper``) for the report's comparison."""
-    from verigan.pipeline.box_bounds import StoredBounds
-    from verigan.reach import multistep, p2
+def refined_reachability(problem: Problem, table, paper: ReachResult, bounds_fn, progress=None) -> RefinedReach:
+    """P1 and P2 by `verigan.reach.multistep.refine_edges` as ``problem.reach`` says (the one caller of it):
+    sub-cell or unrolled edges refined with the network; the paper's verdicts stay beside them (``paper``).
 
+    ``bounds_fn`` is a `verigan.pipeline.box_bounds.StoredBounds` of the control network; the refinement asks it
+    with ``problem.reach.search`` (the table's search when None). ``progress`` gets refine_edges' dict per round.
+    """
     rs, s = problem.reach, problem.settings
     steps = rs.steps_per_edge if rs.method == "unrolled" else 1
-    usable, _ = usable_table(table)
+    usable, _ = analysis.usable(table)
     init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
-    bounds = StoredBounds(control, {"bounds_key": bounds_key}, s.search, problem.latent_bound, store, workers=workers)
-    with bounds as bounds_fn:
-        out = multistep.refine_edges(
-            usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
-            grid_exit=s.grid_exit, budget=None if math.isinf(rs.budget) else rs.budget, graph_level=rs.graph_level,
-            pieces=rs.pieces,
-            progress=lambda d: progress("refine", d["round"], d["round"] + 1),
-        )  # fmt: skip
-        boxes = {"computed": bounds_fn.computed, "stored": bounds_fn.found}
-    safe_on = paper["p1"].safe[~paper["failure"]]
-    return {
-        **paper,
-        "graph": out.edges.graph,
-        "p1": out.p1,
-        "p2": out.p2,
-        "paper": {"p1": paper["p1"], "p2": paper["p2"]},
-        "refinement": {
-            "rounds": out.rounds,
-            "boxes": out.boxes,
-            "boxes_computed": boxes["computed"],
-            "stopped": out.stopped,
-            "paper_p1_safe_cells": int(safe_on.sum()),
-            "paper_p2_final_cells": int(paper["p2"].reach[-1].sum()),
-            "paper_p2_converged_step": int(paper["p2"].converged_step),
-        },
-    }
-
-
-def usable_table(table):
-    """`verigan.reach.analysis.usable`: the table with the cells the corner rule cannot use made unknown."""
-    from verigan.reach.analysis import usable
-
-    return usable(table)
+    bounds_fn.search = s.search if rs.search is None else rs.search
+    computed, start = bounds_fn.computed, time.perf_counter()
+    out = multistep.refine_edges(
+        usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
+        grid_exit=s.grid_exit, margin=rs.margin, batch=rs.batch, budget=None if math.isinf(rs.budget) else rs.budget,
+        graph_level=rs.graph_level, pieces=rs.pieces, progress=progress,
+    )  # fmt: skip
+    seconds = time.perf_counter() - start
+    return RefinedReach(
+        out.edges.graph, out.p1, out.p2, paper.failure, paper.unusable, paper, out, rs.method, steps,
+        bounds_fn.computed - computed, seconds,
+    )  # fmt: skip
 
 
 def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
@@ -106,12 +87,13 @@ def user_successor_boxes(problem: Problem, lower, upper, phi_min, phi_max):
     return out_lo, out_hi
 
 
-def save_reach(path, problem: Problem, result) -> None:
-    """Write a `verigan.reach.analysis.ReachResult` of the paper's graph as a ``reach.npz``
-    (`verigan.reach.analysis.reach_arrays`, the layout of ``verigan reach``)."""
-    from verigan.reach.analysis import reach_arrays
+def save_reach(path, problem: Problem, result: ReachResult) -> None:
+    """Write a `verigan.reach.analysis.ReachResult` as a ``reach.npz`` (`verigan.reach.analysis.reach_arrays`,
+    the layout of ``verigan reach``)."""
     from verigan.reach.cells import Grid
 
     init = (problem.initial_lower, problem.initial_upper)
-    arrays = reach_arrays(result, Grid(*problem.edges()), *init, max_steps=problem.max_steps, margin=0.0)
+    arrays = analysis.reach_arrays(
+        result, Grid(*problem.edges()), *init, max_steps=problem.max_steps, margin=problem.reach.margin
+    )
     write_npz_atomic(path, arrays)

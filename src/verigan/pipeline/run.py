@@ -11,16 +11,11 @@ import time
 from pathlib import Path
 
 from verigan._errors import InputError
-from verigan.pipeline.bounds_stage import cells as cells
 from verigan.pipeline.bounds_stage import compute_bounds, save_bounds
-from verigan.pipeline.networks import load_networks as load_networks
+from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability, save_reach
-from verigan.pipeline.reach_stage import usable_table as usable_table
-from verigan.pipeline.reach_stage import user_successor_boxes as user_successor_boxes
 from verigan.pipeline.recall_stage import compute_recall
-from verigan.pipeline.simulate_stage import SIM_DURATION as SIM_DURATION
-from verigan.pipeline.simulate_stage import SIM_STARTS_P as SIM_STARTS_P
 from verigan.pipeline.simulate_stage import simulations
 from verigan.pipeline.store import Progress, Store, no_progress, write_bytes_atomic
 from verigan.pipeline.summary import json_default, summary_of
@@ -68,13 +63,19 @@ def run(
     save_bounds(bounds_path, problem, bounds)
 
     start = time.perf_counter()
+    s = problem.settings
     reach = reachability(problem, table)
     reach_path = out / "reach.npz"
-    save_reach(reach_path, problem, reach["result"])
+    save_reach(reach_path, problem, reach)
     if problem.reach.method != "paper":
-        reach = refined_reachability(problem, table, reach, nets.control, store, bounds.key, workers, progress)
+        from verigan.pipeline.box_bounds import StoredBounds
+
+        identity = {"bounds_key": bounds.key}
+        with StoredBounds(nets.control, identity, s.search, problem.latent_bound, store, workers=workers) as boxes:
+            reach = refined_reachability(
+                problem, table, reach, boxes, progress=lambda d: progress("refine", d["round"], d["round"] + 1)
+            )
     timings["reach"] = time.perf_counter() - start
-    s = problem.settings
 
     recall = None
     skipped = {}

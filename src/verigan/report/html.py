@@ -322,11 +322,14 @@ def _method_block(summary: Mapping) -> str:
     h, r = summary["headline"], summary.get("reach") or {}
     method = h.get("reach_method", "paper")
     steps = h.get("steps_per_edge", 1)
+    k = 1 << int(r.get("graph_level", 0))
+    graph = f"on a graph of {k} × {k} sub-cells per cell, " if k > 1 else ""
     how = {
         "paper": "the paper's successor graph (one steering interval per cell, snapped every step)",
-        "subcell": "sub-cell successors (each sub-cell with its own certified steering bounds)",
-        "unrolled": f"unrolled edges of {steps} control steps (boxes carried between snaps; P2's fixed point "
-        f"is over {steps}-step edges)",
+        "subcell": f"sub-cell successors ({graph}steps taken in heading × steering pieces, sub-cells refined "
+        "with their own certified steering bounds where it pays)",
+        "unrolled": f"unrolled edges of {steps} control steps ({graph}boxes carried between snaps; P2's fixed "
+        f"point is over {steps}-step edges)",
     }.get(method, method)
     text = f'<p class="note">Reachability method: <b>{html.escape(method)}</b>, {html.escape(how)}.</p>'
     if method == "paper" or "paper_p1_safe_cells" not in r:
