@@ -13,7 +13,7 @@ from verigan.cli.main import main
 def test_bounds_then_reach_give_what_run_gives_on_the_embedded_default(tmp_path, capsys):
     grid, search = ["--grid", "6", "5"], ["--tol", "0.05", "--max-splits", "30"]
     run = tmp_path / "run"
-    options = ["--recall-images", "0", "--no-simulate", "--workers", "1"]
+    options = ["--recall-images", "0", "--no-simulate", "--workers", "1", "--method", "paper"]
     assert main(["run", *grid, *search, *options, "--out", str(run)]) == 0
     bounds, reach = tmp_path / "b.npz", tmp_path / "r.npz"
     networks = ["--generator", "embedded:supervised", "--controller", "embedded:controller"]

@@ -55,7 +55,10 @@ def test_unrolled_from_a_network_writes_the_contract_and_matches_the_core(tmp_pa
     n = part.n_cells
     table = ControlTable(part, lo, hi, np.zeros(n), np.zeros(n), np.ones(n, dtype=bool))
     init = p2.initial_set(part, [-10.0, -10.0], [10.0, 10.0])
-    core = multistep.refine_edges(table, bounds_fn, init, steps=2, max_level=1)
+    assert r["pieces"].tolist() == [2, 8] and int(r["graph_level"]) in (1, 2)  # the defaults (auto level)
+    core = multistep.refine_edges(
+        table, bounds_fn, init, steps=2, max_level=1, graph_level=int(r["graph_level"]), pieces=(2, 8)
+    )
     assert np.array_equal(core.p1.safe.reshape(8, 8), r["safe"])
     assert np.array_equal(core.p2.reach.reshape(-1, 8, 8), r["reach"])
     assert np.array_equal(r["phi_min"].ravel(), lo)

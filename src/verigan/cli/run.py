@@ -37,7 +37,7 @@ from verigan.cli._options import grid_option, progress_bar, search_options, work
     "--method",
     type=click.Choice(["paper", "subcell", "unrolled"]),
     default=None,
-    help="Reachability method (overrides the problem's [reach] method; the embedded default: paper).",
+    help="Reachability method (overrides the problem's [reach] method; the embedded default: subcell, budget 0).",
 )
 @click.option("--steps-per-edge", type=click.IntRange(min=1), default=None, help="unrolled: control steps per edge.")
 @click.option("--budget", type=click.FloatRange(min=0.0), default=None, help="Seconds of sub-cell refinement.")

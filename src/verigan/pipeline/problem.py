@@ -248,8 +248,13 @@ def embedded_problem(settings: Settings | None = None) -> Problem:
         max_steps=50,
         dynamics=TAXI,
         settings=settings or Settings(),
+        reach=EMBEDDED_REACH,
     )
 
+
+EMBEDDED_REACH = ReachSettings(method="subcell", budget=0.0)
+"""``make run``'s reachability: the sub-cell graph with steps in pieces, no network call beyond the table (a few
+seconds on its 64 × 64 grid; the paper's graph is ``--method paper``)."""
 
 _TOP = {
     "name",

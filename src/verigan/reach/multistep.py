@@ -172,8 +172,8 @@ def split_step(
     lo[:, :, 0], hi[:, :, 0] = lower[:, None, 0], upper[:, None, 0]
     lo[:, :, 1], hi[:, :, 1] = t_lo[:, b], t_hi[:, b]
     n_lo, n_hi, ok = step_boxes(lo.reshape(-1, 2), hi.reshape(-1, 2), f_lo[:, c].ravel(), f_hi[:, c].ravel())
-    owner = np.repeat(np.arange(k), per)
-    valid = ok.reshape(k, per).all(axis=1)
+    owner = np.repeat(np.arange(k, dtype=np.int64), per)
+    valid = np.asarray(ok.reshape(k, per).all(axis=1), dtype=bool)
     return n_lo, n_hi, valid, owner
 
 
