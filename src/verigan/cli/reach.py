@@ -415,7 +415,7 @@ def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:
     r1, r2, out = refined.p1, refined.p2, refined.outcome
     on = ~paper.failure
     edge = f"{steps}-step edges" if steps > 1 else "one-step edges"
-    k, (n_t, n_f) = 1 << out.graph_level, problem.reach.pieces
+    k, (n_t, n_f) = 1 << out.graph_level, out.pieces
     edge += f" over {k} × {k} sub-cells per cell, steps in {n_t} × {n_f} pieces"
     click.echo(
         f"{method:11s} P1 {int(r1.safe[on].sum())} of {int(on.sum())} on-runway cells certified safe "
@@ -442,7 +442,6 @@ def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:
         **results,
         "budget": budget,
         "max_level": np.int64(problem.reach.max_level),
-        "pieces": np.array(problem.reach.pieces, dtype=np.int64),
         "engine": np.str_(json.dumps(engine)),
     }
 

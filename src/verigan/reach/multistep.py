@@ -104,6 +104,7 @@ class Outcome:
         level: (C,) the deepest refinement level per cell of the base grid (−1: the composed base graph);
         may_fail: (C,) some state of the cell may fail within an edge (`Edges.may_fail`), on the base grid.
         graph_level: the graph's nodes were sub-cells 2^graph_level per side (`refine_edges`).
+        pieces: the (heading, steering) pieces each last step was taken in (`split_step`).
     """
 
     edges: Edges
@@ -116,6 +117,7 @@ class Outcome:
     level: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     may_fail: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     graph_level: int = 0
+    pieces: tuple[int, int] = (1, 1)
 
 
 def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[Array, Array, BoolArray]:
@@ -165,8 +167,9 @@ def split_step(
     k = lower.shape[0]
     per = n_t * n_f
     b, c = np.divmod(np.arange(per), n_f)
-    t_lo, t_hi = _fractions(lower[:, 1], upper[:, 1], n_t)
-    f_lo, f_hi = _fractions(phi_min, phi_max, n_f)
+    t_edges, f_edges = _edges(lower[:, 1], upper[:, 1], n_t), _edges(phi_min, phi_max, n_f)
+    t_lo, t_hi = t_edges[:, :-1], t_edges[:, 1:]
+    f_lo, f_hi = f_edges[:, :-1], f_edges[:, 1:]
     lo = np.empty((k, per, 2))
     hi = np.empty((k, per, 2))
     lo[:, :, 0], hi[:, :, 0] = lower[:, None, 0], upper[:, None, 0]
@@ -177,31 +180,28 @@ def split_step(
     return n_lo, n_hi, valid, owner
 
 
-def _fractions(lo: Array, hi: Array, n: int) -> tuple[Array, Array]:
-    """(K, n) lower and upper ends of n equal parts of each interval [lo, hi]; the outer ends are the interval's
-    own and neighbours share their ends exactly. Non-finite ends stay as they are (the step marks them)."""
+def _edges(lo: Array, hi: Array, n: int) -> Array:
+    """(K, n + 1) the ends of n equal parts of each interval [lo, hi]: the lower end plus the width times an exact
+    fraction, the outer ends the interval's own, so neighbouring parts share their ends exactly and a part of
+    level L + 1 lies inside its parent of level L. Non-finite ends stay as they are (the step marks them)."""
     frac = np.arange(n + 1) / n
     with np.errstate(invalid="ignore"):
         edges = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
     edges[:, 0], edges[:, -1] = lo, hi
-    return edges[:, :-1], edges[:, 1:]
+    return edges
 
 
 def subcells(lower: Array, upper: Array, level: int) -> tuple[Array, Array]:
     """Split each box (C, 2) into 2^level × 2^level equal sub-boxes: (C, 4^level, 2) lower and upper.
 
-    Sub-box ``a · 2^level + b`` is the a-th in p and the b-th in θ. Edges are the box's lower end plus its width
-    times an exact binary fraction, so neighbouring sub-boxes share their edges exactly, the outer edges are
-    the box's own, and a sub-box lies inside its parent one level up.
+    Sub-box ``a · 2^level + b`` is the a-th in p and the b-th in θ; its edges are `_edges`' (shared exactly by
+    neighbours, the outer ones the box's own, inside its parent one level up).
     """
     k = 1 << level
-    frac = np.arange(k + 1) / k
-    width = upper - lower
-    edges = lower[:, None, :] + width[:, None, :] * frac[None, :, None]  # (C, k + 1, 2)
-    edges[:, 0, :], edges[:, -1, :] = lower, upper
+    e_p, e_t = _edges(lower[:, 0], upper[:, 0], k), _edges(lower[:, 1], upper[:, 1], k)
     a, b = np.divmod(np.arange(k * k), k)
-    sub_lo = np.stack([edges[:, a, 0], edges[:, b, 1]], axis=2)
-    sub_hi = np.stack([edges[:, a + 1, 0], edges[:, b + 1, 1]], axis=2)
+    sub_lo = np.stack([e_p[:, a], e_t[:, b]], axis=2)
+    sub_hi = np.stack([e_p[:, a + 1], e_t[:, b + 1]], axis=2)
     return sub_lo, sub_hi
 
 
@@ -453,18 +453,14 @@ def subdivide(table: ControlTable, level: int) -> tuple[ControlTable, IntArray]:
     """The table on the grid with every cell split into 2^level × 2^level sub-cells, each with its cell's
     steering bounds (sound: a sub-cell's states are its cell's), and the base cell of each sub-cell.
 
-    The sub-cells' edges are the cells' ends plus their widths times exact binary fractions, so the outer edges
-    and every base edge are kept exactly."""
+    The sub-cells' edges are `_edges`' within each cell, so the outer edges and every base edge are kept exactly."""
     grid = table.partition.grid
     if level == 0:
         return table, np.arange(grid.n_cells)
     k = 1 << level
-    frac = np.arange(k) / k
 
     def finer(e: Array) -> Array:
-        out = (e[:-1, None] + (e[1:] - e[:-1])[:, None] * frac[None, :]).ravel()
-        out[::k] = e[:-1]
-        return np.append(out, e[-1])
+        return np.append(_edges(e[:-1], e[1:], k)[:, :-1].ravel(), e[-1])
 
     fine = Grid(finer(grid.p_edges), finer(grid.theta_edges))
     ip, it = np.divmod(np.arange(fine.n_cells), fine.shape[1])
@@ -481,7 +477,7 @@ def project(outcome: Outcome, base: IntArray, n_base: int, off_runway: BoolArray
     one of its sub-cells is, safe when all of its sub-cells are; ``level`` is the deepest of its sub-cells'."""
 
     def any_(x: BoolArray) -> BoolArray:
-        return np.bincount(base, weights=x, minlength=n_base) > 0
+        return _any_per_cell(base, x, n_base)
 
     r1, r2 = outcome.p1, outcome.p2
     safe = ~any_(~r1.safe)
@@ -490,8 +486,7 @@ def project(outcome: Outcome, base: IntArray, n_base: int, off_runway: BoolArray
     p2r = p2.P2Result(reach, r2.converged_step, r2.left_grid, r2.reached_unknown)
     level = np.full(n_base, -1, dtype=np.int64)
     np.maximum.at(level, base, outcome.level)
-    return Outcome(outcome.edges, p1r, p2r, outcome.rounds, outcome.boxes, outcome.history, outcome.stopped,
-                   level, any_(outcome.may_fail))  # fmt: skip
+    return dataclasses.replace(outcome, p1=p1r, p2=p2r, level=level, may_fail=any_(outcome.may_fail))
 
 
 def refine_edges(
@@ -663,7 +658,7 @@ def refine_cells(
                 dict(round=rounds, level=int(level[chosen].max()), cells=int(todo.size), changed=n_changed, boxes=asked,
                      p2_cells=fixed, p2_step=int(r2.converged_step), p1_safe=safe_on, seconds=clock() - start)
             )  # fmt: skip
-    return Outcome(edges, r1, r2, rounds, asked, history, stopped, edges.level, edges.may_fail)
+    return Outcome(edges, r1, r2, rounds, asked, history, stopped, edges.level, edges.may_fail, pieces=pieces)
 
 
 def _counts(r1, r2, off: BoolArray, base: IntArray | None) -> tuple[int, int]:
@@ -671,9 +666,14 @@ def _counts(r1, r2, off: BoolArray, base: IntArray | None) -> tuple[int, int]:
     last, safe_on = r2.reach[-1], r1.safe & ~off
     if base is not None:
         n = int(base.max()) + 1
-        last = np.bincount(base, weights=last, minlength=n) > 0
-        safe_on = np.bincount(base, weights=~r1.safe | off, minlength=n) == 0
+        last = _any_per_cell(base, last, n)
+        safe_on = ~_any_per_cell(base, ~safe_on, n)
     return (int(last.sum()) if r2.converged_step >= 0 else -1), int(safe_on.sum())
+
+
+def _any_per_cell(base: IntArray, x: BoolArray, n: int) -> BoolArray:
+    """(n,) whether any sub-cell of each base cell has ``x`` (``base``: the base cell of each sub-cell)."""
+    return np.bincount(base, weights=x, minlength=n) > 0
 
 
 def _boxes_per_cell(level: IntArray, steps: int) -> IntArray:
