@@ -15,7 +15,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -476,59 +475,30 @@ def _figures(out: Path, results: dict) -> None:
 
 
 def _refine(problem: Problem, table, r1, rounds, net, network_path, max_cells) -> dict:
-    """``--refine N``: N rounds of `verigan.reach.refine.refine_round` with the control network ``net``, P1
-    after each (failure: not inside the problem's safe box); timings and shares."""
-    from verigan.reach import analysis, p1, refine
+    """``--refine N``: `verigan.reach.refine.refine_p1` with the control network ``net``; a line per round."""
+    from verigan.cli._options import progress_bar
+    from verigan.reach.analysis import refinement_arrays
+    from verigan.reach.refine import refine_p1
 
-    search, latent_bound = problem.settings.search, problem.latent_bound
-    grid_exit, margin = problem.settings.grid_exit, problem.reach.margin
-    safe = r1.safe
-    shares = [refine.safe_area_share(table.partition, safe)]
-    seconds, verified, cells = [], [], [table.partition.n_cells]
-    for k in range(1, rounds + 1):
-        which = refine.select_cells(table, safe, max_cells=max_cells)
-        start = time.perf_counter()
-        with click.progressbar(length=4 * which.size, label=f"refine {k}", file=sys.stderr) as bar:
-            step = refine.refine_round(
-                table,
-                safe,
-                net,
-                which=which,
-                search=search,
-                latent_bound=latent_bound,
-                progress=lambda cells, _bounds: bar.update(len(cells)),
-            )
-        elapsed = time.perf_counter() - start
-        if step.verified == 0:
-            click.echo(f"refine {k}    nothing left to refine")
-            break
-        table = step.table
-        graph, _ = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
-        safe = p1.solve(graph, table.partition.failure(problem.safe_lower, problem.safe_upper)).safe
-        shares.append(refine.safe_area_share(table.partition, safe))
-        seconds.append(elapsed)
-        verified.append(step.verified)
-        cells.append(table.partition.n_cells)
-        gain = 100 * (shares[-1] - shares[-2])
+    search = problem.settings.search
+
+    def said(k, step, so_far):
+        before, after, elapsed = so_far.shares[-2], so_far.shares[-1], so_far.seconds[-1]
+        gain = 100 * (after - before)
         click.echo(
-            f"refine {k}    split {step.split.size} cells, verified {step.verified} sub-cells "
-            f"in {elapsed:.1f} s; "
-            f"safe area {100 * shares[-2]:.2f}% -> {100 * shares[-1]:.2f}% of the runway "
+            f"refine {k}    split {step.split.size} cells, verified {step.verified} sub-cells in {elapsed:.1f} s; "
+            f"safe area {100 * before:.2f}% -> {100 * after:.2f}% of the runway "
             f"(+{gain:.2f} points, {gain / max(elapsed, 1e-9):.3f} points per second)"
         )
-    part = table.partition
-    return dict(
-        refined_lower=part.lower,
-        refined_upper=part.upper,
-        refined_base=part.base,
-        refined_phi_min=table.phi_min,
-        refined_phi_max=table.phi_max,
-        refined_safe=safe,
-        refined_off_runway=part.failure(problem.safe_lower, problem.safe_upper),
-        refine_safe_share=np.array(shares),
-        refine_seconds=np.array(seconds),
-        refine_verified=np.array(verified, dtype=np.int64),
-        refine_cells=np.array(cells, dtype=np.int64),
-        refine_network=np.str_(str(network_path)),
-        refine_settings=np.array([latent_bound, search.tol, search.max_splits]),
-    )
+
+    with progress_bar() as bar:
+        task = bar.add_task("refine", total=None)
+        refinement = refine_p1(
+            table, r1.safe, net, rounds=rounds, safe_lower=problem.safe_lower, safe_upper=problem.safe_upper,
+            search=search, latent_bound=problem.latent_bound, grid_exit=problem.settings.grid_exit,
+            margin=problem.reach.margin, max_cells=max_cells,
+            progress=lambda done, total: bar.update(task, completed=done, total=total), on_round=said,
+        )  # fmt: skip
+    if refinement.seconds.size < rounds:
+        click.echo(f"refine {refinement.seconds.size + 1}    nothing left to refine")
+    return refinement_arrays(refinement, network=str(network_path), latent_bound=problem.latent_bound, search=search)

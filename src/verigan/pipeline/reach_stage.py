@@ -44,7 +44,7 @@ def refined_reachability(problem: Problem, table, paper: ReachResult, bounds_fn,
     """
     rs, s = problem.reach, problem.settings
     steps = rs.steps_per_edge if rs.method == "unrolled" else 1
-    usable, _ = analysis.usable(table)
+    usable = analysis.unknown_where(table, paper.unusable)  # the cells `reachability` found unusable
     init = p2.initial_set(usable.partition, problem.initial_lower, problem.initial_upper, grid_exit=s.grid_exit)
     bounds_fn.search = s.search if rs.search is None else rs.search
     computed, start = bounds_fn.computed, time.perf_counter()

@@ -23,6 +23,7 @@ from verigan.reach.successors import SuccessorGraph, from_table
 
 if TYPE_CHECKING:
     from verigan.reach.multistep import Outcome
+    from verigan.reach.refine import Refinement
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,12 +66,17 @@ def usable(table: ControlTable) -> tuple[ControlTable, BoolArray]:
     """The table with the cells the corner rule cannot use made unknown, and which those were."""
     part = table.partition
     bad = ~table.unknown() & ~corner_rule_applies(part.lower, part.upper, table.phi_min, table.phi_max)
+    return unknown_where(table, bad), bad
+
+
+def unknown_where(table: ControlTable, bad: BoolArray) -> ControlTable:
+    """The table with the ``bad`` cells' bounds made unknown (NaN)."""
     if not bad.any():
-        return table, bad
+        return table
     nan = np.where(bad, np.nan, 1.0)
     return ControlTable(
-        part, table.phi_min * nan, table.phi_max * nan, table.gap_min, table.gap_max, table.converged
-    ), bad
+        table.partition, table.phi_min * nan, table.phi_max * nan, table.gap_min, table.gap_max, table.converged
+    )
 
 
 def taxi_graph(table: ControlTable, *, grid_exit: str = "clamp", margin: float = 0.0):
@@ -124,6 +130,27 @@ def reach_arrays(result: ReachResult, grid: Grid, initial_lower, initial_upper, 
         method=np.str_("paper"),
         steps_per_edge=np.int64(1),
         times=np.arange(r2.reach.shape[0], dtype=np.int64),
+    )
+
+
+def refinement_arrays(refinement: Refinement, *, network: str, latent_bound: float, search) -> dict:
+    """The ``refined_*`` and ``refine_*`` arrays of a ``reach.npz`` after ``--refine`` rounds (their writer):
+    the refined partition with its bounds and P1 verdict, and each round's figures."""
+    part, t = refinement.table.partition, refinement.table
+    return dict(
+        refined_lower=part.lower,
+        refined_upper=part.upper,
+        refined_base=part.base,
+        refined_phi_min=t.phi_min,
+        refined_phi_max=t.phi_max,
+        refined_safe=refinement.safe,
+        refined_off_runway=refinement.failure,
+        refine_safe_share=refinement.shares,
+        refine_seconds=refinement.seconds,
+        refine_verified=refinement.verified,
+        refine_cells=refinement.cells,
+        refine_network=np.str_(network),
+        refine_settings=np.array([latent_bound, search.tol, search.max_splits]),
     )
 
 
