@@ -3,6 +3,7 @@ more than one core, with one contract for both (``fn`` over jobs, results yielde
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -30,6 +31,21 @@ def available_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # no sched_getaffinity (macOS, Windows)
         return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the enclosed products on one BLAS thread, as every worker does (`BLAS_THREADS`); also a decorator.
+
+    A multi-threaded BLAS may sum a product in another order, so without this a bound's last bits would depend
+    on how many processes share the work (seen: a threaded sgemm in the bounds kernel). Both BLAS libraries
+    are limited: numpy's, and scipy's that the compiled kernels call (imported here so that it is loaded).
+    """
+    import scipy.linalg.cython_blas  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1, user_api="blas"):
+        yield
 
 
 def in_processes(fn: Callable[[Job], Result], jobs: Sequence[Job], workers: int) -> Iterator[tuple[int, Result]]:

@@ -477,8 +477,7 @@ def _figures(out: Path, results: dict) -> None:
 def _refine(problem: Problem, table, r1, rounds, net, network_path, max_cells) -> dict:
     """``--refine N``: `verigan.reach.refine.refine_p1` with the control network ``net``; a line per round."""
     from verigan.cli._options import progress_bar
-    from verigan.reach.analysis import refinement_arrays
-    from verigan.reach.refine import refine_p1
+    from verigan.reach.analysis import refine_p1, refinement_arrays
 
     search = problem.settings.search
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from verigan._parallel import one_blas_thread
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import Layers, check_boxes, widen
 from verigan.bounds.linear import objective_upper
@@ -167,6 +168,7 @@ class _Inheritance:
         self.free = np.concatenate([self.free, slots])
 
 
+@one_blas_thread()
 def maximize(
     network: Network,
     lower,

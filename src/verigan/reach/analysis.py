@@ -10,20 +10,20 @@ stopping the analysis. The failure cells are those not inside the problem's safe
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from verigan._typing import BoolArray
-from verigan.reach import p1, p2
+from verigan.reach import p1, p2, refine
 from verigan.reach.cells import ControlTable, Grid, Partition
 from verigan.reach.dynamics import corner_rule_applies
 from verigan.reach.successors import SuccessorGraph, from_table
 
 if TYPE_CHECKING:
     from verigan.reach.multistep import Outcome
-    from verigan.reach.refine import Refinement
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,6 +103,54 @@ def solve(
     return ReachResult(graph, r1, r2, failure, none if unusable is None else unusable)
 
 
+def refine_p1(
+    table: ControlTable, safe: BoolArray, network, *, rounds: int, safe_lower, safe_upper, search, latent_bound: float,
+    grid_exit: str = "clamp", margin: float = 0.0, max_cells: int | None = None, progress=None, on_round=None,
+) -> refine.Refinement:  # fmt: skip
+    """Up to ``rounds`` of `verigan.reach.refine.refine_round`, P1 on the refined partition after each (failure:
+    not inside the safe box ``[safe_lower, safe_upper]``); stops early when nothing is left to refine.
+
+    ``progress(done, total)`` follows each round's sub-cell bounds; ``on_round(k, result, refinement)`` is called
+    after round ``k`` with its `RoundResult` and the `Refinement` so far.
+    """
+    shares = [refine.safe_area_share(table.partition, safe)]
+    seconds: list[float] = []
+    verified: list[int] = []
+    cells = [table.partition.n_cells]
+    failure = table.partition.failure(safe_lower, safe_upper)
+
+    def so_far() -> refine.Refinement:
+        return refine.Refinement(table, safe, failure, np.array(shares), np.array(seconds),
+                                 np.array(verified, dtype=np.int64), np.array(cells, dtype=np.int64))  # fmt: skip
+
+    for k in range(1, rounds + 1):
+        which = refine.select_cells(table, safe, max_cells=max_cells)
+        total, done = 4 * which.size, [0]
+
+        def bounded(sub, _bounds, total=total, done=done):
+            done[0] += len(sub)
+            if progress is not None:
+                progress(done[0], total)
+
+        start = time.perf_counter()
+        step = refine.refine_round(table, safe, network, which=which, search=search, latent_bound=latent_bound,
+                                   progress=bounded)  # fmt: skip
+        elapsed = time.perf_counter() - start
+        if step.verified == 0:
+            break
+        table = step.table
+        graph, _ = taxi_graph(table, grid_exit=grid_exit, margin=margin)
+        failure = table.partition.failure(safe_lower, safe_upper)
+        safe = p1.solve(graph, failure).safe
+        shares.append(refine.safe_area_share(table.partition, safe))
+        seconds.append(elapsed)
+        verified.append(step.verified)
+        cells.append(table.partition.n_cells)
+        if on_round is not None:
+            on_round(k, step, so_far())
+    return so_far()
+
+
 def reach_arrays(result: ReachResult, grid: Grid, initial_lower, initial_upper, *, max_steps: int, margin: float):
     """The arrays of a ``reach.npz``: maps (n_p, n_θ), P2 sets (steps + 1, n_p, n_θ), the grid and the analysis'
     settings; for a `RefinedReach`, its verdicts with the paper's beside them (``paper_*``) and the refinement's
@@ -133,7 +181,7 @@ def reach_arrays(result: ReachResult, grid: Grid, initial_lower, initial_upper, 
     )
 
 
-def refinement_arrays(refinement: Refinement, *, network: str, latent_bound: float, search) -> dict:
+def refinement_arrays(refinement: refine.Refinement, *, network: str, latent_bound: float, search) -> dict:
     """The ``refined_*`` and ``refine_*`` arrays of a ``reach.npz`` after ``--refine`` rounds (their writer):
     the refined partition with its bounds and P1 verdict, and each round's figures."""
     part, t = refinement.table.partition, refinement.table

@@ -183,58 +183,6 @@ class Refinement:
     cells: IntArray
 
 
-def refine_p1(
-    table: ControlTable, safe: BoolArray, network, *, rounds: int, safe_lower, safe_upper, search, latent_bound: float,
-    grid_exit: str = "clamp", margin: float = 0.0, max_cells: int | None = None, progress=None, on_round=None,
-) -> Refinement:  # fmt: skip
-    """Up to ``rounds`` of `refine_round`, P1 on the refined partition after each (failure: not inside the safe
-    box ``[safe_lower, safe_upper]``); stops early when nothing is left to refine.
-
-    ``progress(done, total)`` follows each round's sub-cell bounds; ``on_round(k, result, refinement)`` is called
-    after round ``k`` with its `RoundResult` and the `Refinement` so far.
-    """
-    import time
-
-    from verigan.reach import analysis, p1
-
-    shares = [safe_area_share(table.partition, safe)]
-    seconds: list[float] = []
-    verified: list[int] = []
-    cells = [table.partition.n_cells]
-    failure = table.partition.failure(safe_lower, safe_upper)
-
-    def so_far() -> Refinement:
-        return Refinement(table, safe, failure, np.array(shares), np.array(seconds),
-                          np.array(verified, dtype=np.int64), np.array(cells, dtype=np.int64))  # fmt: skip
-
-    for k in range(1, rounds + 1):
-        which = select_cells(table, safe, max_cells=max_cells)
-        total, done = 4 * which.size, [0]
-
-        def bounded(sub, _bounds, total=total, done=done):
-            done[0] += len(sub)
-            if progress is not None:
-                progress(done[0], total)
-
-        start = time.perf_counter()
-        step = refine_round(table, safe, network, which=which, search=search, latent_bound=latent_bound,
-                            progress=bounded)  # fmt: skip
-        elapsed = time.perf_counter() - start
-        if step.verified == 0:
-            break
-        table = step.table
-        graph, _ = analysis.taxi_graph(table, grid_exit=grid_exit, margin=margin)
-        failure = table.partition.failure(safe_lower, safe_upper)
-        safe = p1.solve(graph, failure).safe
-        shares.append(safe_area_share(table.partition, safe))
-        seconds.append(elapsed)
-        verified.append(step.verified)
-        cells.append(table.partition.n_cells)
-        if on_round is not None:
-            on_round(k, step, so_far())
-    return so_far()
-
-
 def safe_area_share(partition: Partition, safe: BoolArray) -> float:
     """Share of the on-runway area (m·deg) covered by certified-safe cells."""
     area = partition.areas()

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from verigan._parallel import one_blas_thread
 from verigan._typing import Array, IntArray
 from verigan.bounds.base import Layers, widen
 from verigan.bounds.linear import ALPHA_STEPS, objective_upper
@@ -210,6 +211,7 @@ class _Pool:
         return out
 
 
+@one_blas_thread()
 def search(
     layers: Layers,
     case: Case,
