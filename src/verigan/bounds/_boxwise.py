@@ -35,9 +35,11 @@ _UNIT = float(np.finfo(np.float32).eps) / 2
 _UNIT64 = float(np.finfo(np.float64).eps) / 2
 """Unit roundoff of float64 (the interval pass's sums)."""
 
-_FAST = {"reassoc", "contract"}
-"""Fast-math flags of the backward passes: sums in any order and fused multiply-adds, as BLAS takes them (the
-float64 rounding of any order is inside the rounding margin); no assumptions about NaN or infinity."""
+_FAST = {"contract"}
+"""Fast-math flags of the backward passes: fused multiply-adds (inside the rounding margin, as any order is).
+Not ``reassoc``: a reduction vectorised under it peels a different number of terms at each array alignment, so
+the last bits of a bound changed from run to run (tests/optimize/test_determinism.py); no assumptions about NaN
+or infinity."""
 
 
 @njit(cache=True)
