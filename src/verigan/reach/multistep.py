@@ -574,7 +574,7 @@ def refine_cells(
     off = part.off_runway()
     edges = base_edges(table, steps, grid_exit=grid_exit, margin=margin, pieces=pieces)
     base_unknown = edges.graph.unknown.copy()
-    rows = edges.graph.matrix().tolil().rows
+    rows = sp.csr_array(edges.graph.matrix(), dtype=bool)  # each cell's successors; unknown rows empty
     unknown, ex_p, ex_t = base_unknown.copy(), edges.graph.exits_p.copy(), edges.graph.exits_theta.copy()
     may_fail, level = edges.may_fail.copy(), edges.level.copy()
     if steps == 1:
@@ -628,27 +628,23 @@ def refine_cells(
             )
             spent += clock() - began
             asked += n
-            for j, c in enumerate(todo.tolist()):
-                level[c] = new_level
-                if unk[j]:
-                    settled[c] = True  # no usable answer at this level: keep what the cell has
-                    continue
-                chains[c] = mine[c]
-                row = touched.indices[touched.indptr[j] : touched.indptr[j + 1]].tolist()
-                new_row = row if unknown[c] else sorted(set(row) & set(rows[c]))
-                new_fail = bool(may_fail[c] and fail[j])
-                changed = bool(unknown[c]) or new_row != rows[c] or new_fail != may_fail[c]
-                rows[c] = new_row
-                if unknown[c]:
-                    ex_p[c], ex_t[c] = e_p[j], e_t[j]
-                else:
-                    ex_p[c], ex_t[c] = ex_p[c] and e_p[j], ex_t[c] and e_t[j]
-                unknown[c], may_fail[c] = False, new_fail
-                n_changed += changed
-                if not changed:
-                    settled[c] = True  # refining changed nothing: leave it
+            level[todo] = new_level
+            settled[todo[unk]] = True  # no usable answer at this level: keep what the cell has
+            ok = np.flatnonzero(~unk)
+            cs = todo[ok]
+            chains.update((c, mine[c]) for c in cs.tolist())
+            was_unknown = unknown[cs]
+            new_row = _rows_within(touched[ok], rows[cs], was_unknown)  # a known cell keeps only what both say
+            new_fail = may_fail[cs] & fail[ok]
+            changed = was_unknown | (np.diff(new_row.indptr) != np.diff(rows[cs].indptr)) | (new_fail != may_fail[cs])
+            rows = _replace_rows(rows, cs, new_row)
+            ex_p[cs] = np.where(was_unknown, e_p[ok], ex_p[cs] & e_p[ok])
+            ex_t[cs] = np.where(was_unknown, e_t[ok], ex_t[cs] & e_t[ok])
+            unknown[cs], may_fail[cs] = False, new_fail
+            n_changed += int(changed.sum())
+            settled[cs[~changed]] = True  # refining changed nothing: leave it
         todo = chosen
-        edges = Edges(_graph(_from_rows(rows), unknown, ex_p, ex_t, grid_exit), may_fail.copy(), level.copy(), steps)
+        edges = Edges(_graph(rows, unknown, ex_p, ex_t, grid_exit), may_fail.copy(), level.copy(), steps)
         r1, r2 = solve(edges, off, initial, max_steps=max_steps)
         rounds += 1
         fixed, safe_on = _counts(r1, r2, off, base)
@@ -686,13 +682,31 @@ def _unbounded(n: int) -> list:
     return [(np.array([-np.inf]), np.array([np.inf]))] * n
 
 
-def _from_rows(rows) -> sp.csr_array:
-    counts = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
-    indptr = np.zeros(len(rows) + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    indices = np.fromiter((x for r in rows for x in r), dtype=np.int64, count=int(indptr[-1]))
-    n = len(rows)
-    return sp.csr_array((np.ones(indices.size, dtype=bool), indices, indptr), shape=(n, n))
+def _rows_within(touched: sp.csr_array, old: sp.csr_array, was_unknown: BoolArray) -> sp.csr_array:
+    """Per row: the cells ``touched`` (a new answer) that the ``old`` row also lists, or all of them where the
+    row was unknown (no old answer): two sound successor sets, so their intersection is one."""
+    both = sp.csr_array(touched.multiply(old), dtype=bool)
+    fresh = _diagonal(was_unknown) @ touched.astype(np.int8)
+    out = sp.csr_array(both + fresh, dtype=bool)
+    out.eliminate_zeros()
+    return out
+
+
+def _replace_rows(matrix: sp.csr_array, which: IntArray, rows: sp.csr_array) -> sp.csr_array:
+    """``matrix`` with its rows ``which`` replaced by ``rows`` (one per entry of ``which``)."""
+    n = matrix.shape[0]
+    keep = np.ones(n, dtype=bool)
+    keep[which] = False
+    place = sp.csr_array((np.ones(which.size, dtype=np.int8), (which, np.arange(which.size))), shape=(n, which.size))
+    out = sp.csr_array(_diagonal(keep) @ matrix.astype(np.int8) + place @ rows.astype(np.int8), dtype=bool)
+    out.eliminate_zeros()
+    return out
+
+
+def _diagonal(x: BoolArray) -> sp.csr_array:
+    """The diagonal 0/1 matrix of ``x`` (int8): multiplying by it keeps the rows where ``x`` holds."""
+    n = x.size
+    return sp.csr_array((x.astype(np.int8), (np.arange(n), np.arange(n))), shape=(n, n))
 
 
 def _candidates(r1, r2, off: BoolArray, grid: Grid) -> list[BoolArray]:
