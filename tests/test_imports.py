@@ -54,7 +54,7 @@ DEVIATIONS: dict[str, dict[str, str]] = {
     # Where today's code imports more than STYLE.md's table allows, each with its reason; to be removed
     # from the code (or written into STYLE.md), not widened silently.
     "learning": {"networks": "a trained torch model becomes a `Network` (controller.py, distillation.py)"},
-    "recall": {"bounds": "distance.py bounds the generator with the domains itself (its own branch and bound)"},
+    "recall": {"bounds": "distance.py bounds the generator with the domains itself (enclosures, projections)"},
     "cli": {
         stage: "the commands still call the stages directly (issue 19: thin adapters over the pipeline)"
         for stage in ("observations", "networks", "learning", "bounds", "optimize", "reach", "recall", "simulate")

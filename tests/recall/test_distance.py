@@ -10,7 +10,9 @@ from tests._nets import random_network
 from verigan._errors import InputError
 from verigan.bounds import Interval, output_bounds
 from verigan.networks import Network
-from verigan.recall.distance import certified_distance, latent_box, sampled_distance
+from verigan.optimize import Search, maximize
+from verigan.optimize.bab import BranchAndBound
+from verigan.recall.distance import RECALL_SEARCH, certified_distance, latent_box, sampled_distance
 
 LOW, HIGH = latent_box(0.8)
 
@@ -189,3 +191,32 @@ def test_chunks_in_workers_give_the_results_of_chunks_in_order(rng):
         certified_distance(g, images, states, workers=0, **opts)
     with pytest.raises(InputError, match="default bound"):
         certified_distance(g, images, states, workers=2, linear_bounds=lambda lo, hi: None, **opts)
+
+
+def test_the_search_is_taken_whole_or_by_field_and_runs_the_loop_of_maximize(rng, monkeypatch):
+    """`certified_distance` takes one `Search` (default `RECALL_SEARCH`: tol 1e-3, 500 splits) whole or by
+    field, and searches with `maximize`'s branch and bound (`BranchAndBound`), splitting at most
+    ``batch_size // 2`` sub-boxes a round in all."""
+    assert (RECALL_SEARCH.tol, RECALL_SEARCH.max_splits, RECALL_SEARCH.branching) == (1e-3, 500, "widest")
+    g, images, states = _problem(rng, n_images=5)
+    box = dict(latent_lower=LOW, latent_upper=HIGH)
+    whole = certified_distance(g, images, states, RECALL_SEARCH.replace(max_splits=40, batch_size=8), **box)
+    seen = []
+    select = BranchAndBound.select
+
+    def spy(self):
+        chosen = select(self)
+        seen.append((type(self).__name__, chosen.size))
+        return chosen
+
+    monkeypatch.setattr(BranchAndBound, "select", spy)
+    by_field = certified_distance(g, images, states, max_splits=40, batch_size=8, **box)
+    for field in ("lower", "upper", "z_best", "converged", "splits"):
+        np.testing.assert_array_equal(getattr(whole, field), getattr(by_field, field), err_msg=field)
+    maximize(random_network(rng, [3, 6, 1]), -np.ones((2, 3)), np.ones((2, 3)), [1.0], tol=1e-9, max_splits=3)
+    assert {kind for kind, _ in seen} == {"_Distance", "_Maximize"}
+    assert max(n for kind, n in seen if kind == "_Distance") == 4
+    with pytest.raises(InputError, match="widest"):
+        certified_distance(g, images, states, Search(), **box)
+    with pytest.raises(TypeError, match="unknown search setting"):
+        certified_distance(g, images, states, boxes_per_image=2, **box)

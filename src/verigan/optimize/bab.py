@@ -17,12 +17,15 @@ What a sub-box learnt is handed to its children: its bound and its linear bound 
 sub-box) bound them too, and a child those already prune is never bounded itself; and the α-CROWN slope
 search of each child starts from its parent's best slopes. (How much each choice here saves: bench/README.md,
 "Figures behind the engine's defaults".)
+
+The loop is `BranchAndBound`; only its bound step is the objective's: `maximize` bounds ``c . f`` (`_Maximize`),
+`verigan.recall.certified_distance` minus the distance from an image to a generator's images.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -103,30 +106,42 @@ class OptimizeResult:
         return self.bound - self.value
 
 
+Carry = tuple[npt.NDArray[Any], ...]
+"""What a bound step keeps per sub-box for its children (`Pool.carry`)."""
+
+
 @dataclass(frozen=True)
-class _Pool:
-    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub``, branching score, owner,
-    the `_Inheritance` slot of what they hand their children, and their linear bound ``linear`` ``(N, n + 1)``
-    (CROWN's map on ``x`` and offset, `ObjectiveBound`), which also bounds their children."""
+class Pool:
+    """Open sub-boxes of all problems: bounds ``lo, hi`` ``(N, n)``, upper bound ``ub`` of the objective, the
+    branching score (the input with the highest is bisected), owner, and what the bound step hands the box's
+    children (``carry``: `maximize`'s `_Inheritance` slot and CROWN's linear bound ``(N, n + 1)``, which also
+    bounds the children)."""
 
     lo: Array
     hi: Array
     ub: Array
     score: Array
     owner: IntArray
-    slot: IntArray
-    linear: Array
+    carry: Carry = ()
 
     @classmethod
-    def empty(cls, n: int) -> _Pool:
-        none = np.empty(0, dtype=np.int64)
-        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), none, none, np.empty((0, n + 1)))
+    def empty(cls, n: int, carry: Carry = ()) -> Pool:
+        return cls(
+            np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), np.empty(0, dtype=np.int64), carry
+        )
 
-    def keep(self, mask) -> _Pool:
-        return _Pool(*(getattr(self, f.name)[mask] for f in fields(self)))
+    def keep(self, rows) -> Pool:
+        """The sub-boxes ``rows`` (a mask or indices), in that order."""
+        lo, hi, ub, score, owner = (a[rows] for a in (self.lo, self.hi, self.ub, self.score, self.owner))
+        return Pool(lo, hi, ub, score, owner, tuple(a[rows] for a in self.carry))
 
-    def extend(self, *parts) -> _Pool:
-        return _Pool(*(np.concatenate([getattr(self, f.name), p]) for f, p in zip(fields(self), parts, strict=True)))
+    def extend(self, other: Pool) -> Pool:
+        """These sub-boxes, then ``other``'s."""
+        lo, hi, ub, score, owner = (
+            np.concatenate([getattr(self, f), getattr(other, f)]) for f in ("lo", "hi", "ub", "score", "owner")
+        )
+        carry = tuple(np.concatenate(pair) for pair in zip(self.carry, other.carry, strict=True))
+        return Pool(lo, hi, ub, score, owner, carry)
 
 
 class _Inheritance:
@@ -209,18 +224,7 @@ def maximize(
     """
     search = search_of(search, overrides)
     lower, upper = check_boxes(network, lower, upper)
-    state = _BranchAndBound(Layers.of(network), lower, upper, c, search)
-    results = []
-    while state.admit():
-        state.prune()
-        finished = state.finish()
-        if finished is not None:
-            results.append(finished)
-            if on_finish is not None:
-                on_finish(finished)
-            continue
-        state.branch()
-    return _in_order(results)
+    return _Maximize(Layers.of(network), lower, upper, c, search).run(on_finish)
 
 
 def _in_order(results: list[OptimizeResult]) -> OptimizeResult:
@@ -235,7 +239,7 @@ def _in_order(results: list[OptimizeResult]) -> OptimizeResult:
 
 def select_per_owner(key: Array, owner: IntArray, allowance: IntArray) -> IntArray:
     """Rows of each owner's ``allowance[owner]`` lowest ``key`` values (ties in row order): the sub-boxes a
-    branch and bound splits next (`maximize`, and `verigan.recall.certified_distance`)."""
+    branch and bound splits next (`BranchAndBound.select`)."""
     order = np.lexsort((key, owner))
     owner_sorted = owner[order]
     starts = np.searchsorted(owner_sorted, owner_sorted, side="left")
@@ -255,30 +259,66 @@ def bisect(lo: Array, hi: Array, dim: IntArray) -> tuple[Array, Array]:
     return np.concatenate([lo, right_lo]), np.concatenate([left_hi, hi])
 
 
-class _BranchAndBound:
-    """The state of one `maximize` call: per problem the best attained value and point, the largest pruned
-    bound, the splits spent; the pool of open sub-boxes; and the window of active problems. Each round is
-    `admit`, `prune`, then `finish` (problems that stop) or `branch` (select, bisect, bound)."""
+class BranchAndBound:
+    """One branch and bound over many problems, maximising each problem's objective over its box: per problem
+    the best attained value and point, the largest pruned bound, the splits spent; the pool of open sub-boxes;
+    the window of active problems. Each round is `admit`, `prune`, then `finish` (problems that stop) or
+    `branch` (`select`, `bisect`, bound).
 
-    def __init__(self, layers: Layers, lower: Array, upper: Array, c, search: Search):
-        self.layers, self.lower, self.upper, self.search = layers, lower, upper, search
-        self.smear = search.branching in ("sensitivity", "mixed")
-        n_problems, self.n = lower.shape
-        self.c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
-        self.root_width = np.where(upper > lower, upper - lower, 1.0)
+    A subclass is the objective: it bounds sub-boxes (`roots`: the first ones of new problems; `children`: the
+    halves of split ones), giving each a sound upper bound and a branching score, and raises the best values
+    with the points it evaluates (`attain`). `maximize` is ``c . f(x)``; `verigan.recall.certified_distance`
+    is minus a distance. ``cap`` (None: none) is the most sub-boxes split per round in all.
+    """
+
+    cap: int | None = None
+
+    def __init__(self, search: Search, n: int, points: Array, carry: Carry = ()):
+        """Sub-boxes of ``n`` inputs; ``points`` ``(P, k)``: each problem's point until one is attained;
+        ``carry``: empty arrays of what the bound step keeps per sub-box (`Pool.carry`)."""
+        self.search = search
+        n_problems = points.shape[0]
         self.best = np.full(n_problems, -np.inf)
-        self.best_x = (lower + upper) / 2
+        self.best_x = points.copy()
         self.pruned = np.full(n_problems, -np.inf)
         self.splits = np.zeros(n_problems, dtype=np.int64)
         self.done = np.zeros(n_problems, dtype=bool)
-        self.pool = _Pool.empty(self.n)
-        self.inherited = _Inheritance(layers.hidden_width)
         self.next_problem = 0
         self.active = np.empty(0, dtype=np.int64)
+        self.pool = Pool.empty(n, carry)
 
     @property
     def n_problems(self) -> int:
         return self.best.size
+
+    def roots(self, problems: IntArray) -> Pool:
+        """The bounded first sub-boxes of ``problems``."""
+        raise NotImplementedError
+
+    def children(self, parents: Pool, lo: Array, hi: Array) -> Pool:
+        """The bounded halves ``lo, hi`` ``(2B, n)`` of ``parents`` (lower halves first); may leave out halves
+        whose bound is known already, remembering it (``pruned``)."""
+        raise NotImplementedError
+
+    def drop(self, rows: Pool) -> None:
+        """Sub-boxes leave the pool (pruned, or their problem finished)."""
+
+    def polish(self, problems: IntArray) -> None:
+        """Raise the best values of ``problems``, which stop short of tol (nothing by default)."""
+
+    def run(self, on_finish: Callable[[OptimizeResult], None] | None = None) -> OptimizeResult:
+        """Rounds until every problem stops; the results by problem (``on_finish``: each group as it stops)."""
+        results = []
+        while self.admit():
+            self.prune()
+            finished = self.finish()
+            if finished is not None:
+                results.append(finished)
+                if on_finish is not None:
+                    on_finish(finished)
+                continue
+            self.branch()
+        return _in_order(results)
 
     def admit(self) -> bool:
         """Bring new problems into the active window (their root boxes bounded); False when none is left."""
@@ -286,8 +326,7 @@ class _BranchAndBound:
         if room > 0 and self.next_problem < self.n_problems:
             new = np.arange(self.next_problem, min(self.n_problems, self.next_problem + room))
             self.next_problem = new[-1] + 1
-            ub, score, slot, linear = self.bound(self.lower[new], self.upper[new], new)
-            self.pool = self.pool.extend(self.lower[new], self.upper[new], ub, score, new, slot, linear)
+            self.pool = self.pool.extend(self.roots(new))
             self.active = np.concatenate([self.active, new])
         return self.active.size > 0
 
@@ -298,7 +337,7 @@ class _BranchAndBound:
         drop = pool.ub <= self.best[pool.owner] + self.search.tol
         if drop.any():
             np.maximum.at(self.pruned, pool.owner[drop], pool.ub[drop])
-            self.inherited.release(pool.slot[drop])
+            self.drop(pool.keep(drop))
             self.pool = pool.keep(~drop)
 
     def finish(self) -> OptimizeResult | None:
@@ -314,7 +353,7 @@ class _BranchAndBound:
         if not stop.any():
             return None
         finished = active[stop]
-        self.ascend(finished[bound[finished] - best[finished] > tol])
+        self.polish(finished[bound[finished] - best[finished] > tol])
         self.done[finished] = True
         result = OptimizeResult(
             finished,
@@ -325,59 +364,80 @@ class _BranchAndBound:
             bound[finished] - best[finished] <= tol,
         )
         self.active = active[~stop]
-        self.inherited.release(pool.slot[self.done[pool.owner]])
+        self.drop(pool.keep(self.done[pool.owner]))
         self.pool = pool.keep(~self.done[pool.owner])
         return result
 
     def branch(self) -> None:
         """Select each active problem's most promising sub-boxes, bisect them, bound the children."""
         chosen = self.select()
-        pool = self.pool
-        lo, hi, score, owner = pool.lo[chosen], pool.hi[chosen], pool.score[chosen], pool.owner[chosen]
-        (parent, parent_live), parent_ub = self.inherited.take(pool.slot[chosen]), pool.ub[chosen]
-        parent_linear = pool.linear[chosen]
-        keep = np.ones(pool.ub.size, dtype=bool)
-        keep[chosen] = False
-        self.pool = pool.keep(keep)
-        np.add.at(self.splits, owner, 1)
-        child_lo, child_hi = self.bisect(lo, hi, score, owner)
-        child_owner = np.concatenate([owner, owner])
-        # the parent's bounds hold on its children: those they already prune need no bound of their own
-        n = self.n
-        a = np.concatenate([parent_linear, parent_linear])
-        inherited = a[:, n] + (a[:, :n] * (child_lo + child_hi) / 2).sum(axis=1)
-        inherited = widen(inherited, inherited + (np.abs(a[:, :n]) * (child_hi - child_lo) / 2).sum(axis=1))[1]
-        inherited = np.minimum(inherited, np.concatenate([parent_ub, parent_ub]))
-        skip = inherited <= self.best[child_owner] + self.search.tol
-        np.maximum.at(self.pruned, child_owner[skip], inherited[skip])
-        go = np.flatnonzero(~skip)
-        child_lo, child_hi, child_owner, inherited = child_lo[go], child_hi[go], child_owner[go], inherited[go]
-        start, candidates = np.concatenate([parent, parent])[go], np.concatenate([parent_live, parent_live])[go]
-        ub, child_score, slot, linear = self.bound(child_lo, child_hi, child_owner, start, candidates)
-        ub = np.minimum(ub, inherited)
-        self.pool = self.pool.extend(child_lo, child_hi, ub, child_score, child_owner, slot, linear)
+        parents = self.pool.keep(chosen)
+        rest = np.ones(self.pool.ub.size, dtype=bool)
+        rest[chosen] = False
+        self.pool = self.pool.keep(rest)
+        np.add.at(self.splits, parents.owner, 1)
+        lo, hi = bisect(parents.lo, parents.hi, np.argmax(parents.score, axis=1))
+        self.pool = self.pool.extend(self.children(parents, lo, hi))
 
     def select(self) -> IntArray:
         """Pool rows of each active problem's k highest-bound sub-boxes (k: `Search.splits_per_round`, within
-        the problem's remaining splits)."""
+        the problem's remaining splits), at most ``cap`` in all (the first problems' first)."""
         pool, s = self.pool, self.search
         k = max(1, s.batch_size // (2 * self.active.size)) if s.splits_per_round is None else s.splits_per_round
-        return select_per_owner(-pool.ub, pool.owner, np.minimum(k, s.max_splits - self.splits))
+        chosen = select_per_owner(-pool.ub, pool.owner, np.minimum(k, s.max_splits - self.splits))
+        return chosen if self.cap is None else chosen[: self.cap]
 
-    def bisect(self, lo: Array, hi: Array, score: Array, owner: IntArray) -> tuple[Array, Array]:
-        """The two halves of each box along its highest-scoring input (the widest, relative to the problem's
-        box, for ``"widest"``): lower halves first, then upper halves."""
-        width = hi - lo
-        score = width / self.root_width[owner] if self.search.branching == "widest" else score
-        score = np.where(width > 0, score, -1.0)
-        return bisect(lo, hi, np.argmax(score, axis=1))
+    def attain(self, owner: IntArray, values: Array, points: Array) -> None:
+        """Concrete values of the objective at ``points``, of problems ``owner``: each problem's highest raises
+        its best value (ties: the first)."""
+        top = _best_per_owner(owner, values)
+        who, points, values = owner[top], points[top], values[top]
+        better = values > self.best[who]
+        self.best[who[better]] = values[better]
+        self.best_x[who[better]] = points[better]
 
-    def bound(self, lo, hi, owner, start=None, candidates=None):
+
+class _Maximize(BranchAndBound):
+    """`maximize`'s objective ``c . f(x)``: CROWN / α-CROWN bounds of the network, the parents' bounds and
+    slopes handed to their children (`_Inheritance`), gradient ascent for problems that stop short."""
+
+    def __init__(self, layers: Layers, lower: Array, upper: Array, c, search: Search):
+        n_problems, self.n = lower.shape
+        carry = (np.empty(0, dtype=np.int64), np.empty((0, self.n + 1)))
+        super().__init__(search, self.n, (lower + upper) / 2, carry)
+        self.layers, self.lower, self.upper = layers, lower, upper
+        self.smear = search.branching in ("sensitivity", "mixed")
+        self.c = np.broadcast_to(np.asarray(c, dtype=np.float64), (n_problems, layers.n_outputs)).copy()
+        self.root_width = np.where(upper > lower, upper - lower, 1.0)
+        self.inherited = _Inheritance(layers.hidden_width)
+
+    def roots(self, problems: IntArray) -> Pool:
+        return self.bound(self.lower[problems], self.upper[problems], problems)
+
+    def drop(self, rows: Pool) -> None:
+        self.inherited.release(rows.carry[0])
+
+    def children(self, parents: Pool, lo: Array, hi: Array) -> Pool:
+        """The parent's bounds hold on its children: those they already prune need no bound of their own."""
+        parent, parent_live = self.inherited.take(parents.carry[0])
+        owner, n = np.concatenate([parents.owner, parents.owner]), self.n
+        a = np.concatenate([parents.carry[1], parents.carry[1]])
+        inherited = a[:, n] + (a[:, :n] * (lo + hi) / 2).sum(axis=1)
+        inherited = widen(inherited, inherited + (np.abs(a[:, :n]) * (hi - lo) / 2).sum(axis=1))[1]
+        inherited = np.minimum(inherited, np.concatenate([parents.ub, parents.ub]))
+        skip = inherited <= self.best[owner] + self.search.tol
+        np.maximum.at(self.pruned, owner[skip], inherited[skip])
+        go = np.flatnonzero(~skip)
+        start, candidates = np.concatenate([parent, parent])[go], np.concatenate([parent_live, parent_live])[go]
+        pool = self.bound(lo[go], hi[go], owner[go], start, candidates)
+        return replace(pool, ub=np.minimum(pool.ub, inherited[go]))
+
+    def bound(self, lo, hi, owner, start=None, candidates=None) -> Pool:
         """Bounds, scores, slopes and live neurons of sub-boxes (slope search from ``start``, neurons outside
         ``candidates`` dead: their parents'), and concrete values at centres and linear-bound corners, which
         raise the best values.
 
-        Boxes are bounded in chunks of ``batch_size``, in problem order. Returns ``(ub, score, slot, linear)``.
+        Boxes are bounded in chunks of ``batch_size``, in problem order.
         """
         n, s, best = self.n, self.search, self.best
         ub = np.empty(lo.shape[0])
@@ -412,18 +472,16 @@ class _BranchAndBound:
             # concrete candidates: the centre and the corner that maximises the linear bound
             points[0, e], points[1, e] = (lo[e] + hi[e]) / 2, np.where(ob.direction >= 0, hi[e], lo[e])
             screened[:, e] = ob.values.T
-        points = points.reshape(-1, n)
-        both = np.concatenate([owner, owner])
         # each problem's best candidate: its value is attained (computed in float64 on the box's live neurons,
         # box by box, so it does not depend on which other boxes share the call)
-        top = _best_per_owner(both, screened.ravel())
-        who, points, values = both[top], points[top], screened.ravel()[top]
-        better = values > best[who]
-        best[who[better]] = values[better]
-        self.best_x[who[better]] = points[better]
-        return ub, score, self.inherited.put(found, live), linear
+        self.attain(np.concatenate([owner, owner]), screened.ravel(), points.reshape(-1, n))
+        # the input bisected: the highest-scoring (the widest relative to the problem's box for "widest")
+        width = hi - lo
+        score = width / self.root_width[owner] if s.branching == "widest" else score
+        score = np.where(width > 0, score, -1.0)
+        return Pool(lo, hi, ub, score, owner, (self.inherited.put(found, live), linear))
 
-    def ascend(self, problems: IntArray) -> None:
+    def polish(self, problems: IntArray) -> None:
         """Projected sign-gradient ascent from the best points of ``problems`` (those stopping short of tol),
         steps shrinking from a tenth of the box to 1e-5 of it: raises the attained value, so the gap reported
         is nearer the bound's true distance to the maximum."""

@@ -3,6 +3,7 @@
 from verigan.recall.curves import extremes as extremes
 from verigan.recall.curves import radii as radii
 from verigan.recall.curves import recall_curve as recall_curve
+from verigan.recall.distance import RECALL_SEARCH as RECALL_SEARCH
 from verigan.recall.distance import Distances as Distances
 from verigan.recall.distance import RecallResult as RecallResult
 from verigan.recall.distance import SampledDistances as SampledDistances

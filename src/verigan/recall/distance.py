@@ -19,9 +19,10 @@ For an image ``o`` (``m`` pixels, [0, 1] convention) taken at state ``s``, the r
 * with ``projection=True`` (the default) also the projection bound ``‖G(x) − o‖ ≥ u·(G(x) − o)`` for the
   unit u along G(x̄) − o, with max over the box of −u·G(x) from CROWN: tighter per box, dearer per box.
 
-Sub-boxes whose lower bound reaches the image's upper bound are dropped; an image stops when
-``upper − lower ≤ tol`` (then ``converged``) or when its ``max_splits`` are spent. ``converged`` is computed
-from the reported numbers, so it is true exactly when the reported gap is at most ``tol``.
+The search is `maximize`'s branch and bound (`verigan.optimize.bab.BranchAndBound`) on minus the distance,
+with a `Search` (`RECALL_SEARCH`): sub-boxes within ``tol`` of the image's upper bound are no longer split (their
+lower bounds still count); an image stops when ``upper − lower ≤ tol`` (then ``converged``) or when its
+``max_splits`` are spent. ``converged`` is true exactly when the reported gap is at most ``tol``.
 
 `sampled_distance` is the paper's approximate method beside it: the minimum over a dense grid (or random
 samples) of latent points. It is an upper bound of ``d`` and never below the certified lower bound.
@@ -31,6 +32,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +42,8 @@ from verigan._parallel import in_processes, spans
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import similar_sizes
 from verigan.networks.network import Network
-from verigan.optimize.bab import bisect, select_per_owner
+from verigan.optimize.bab import BranchAndBound, OptimizeResult, Pool
+from verigan.optimize.search import Search, search_of
 
 _EPS = np.finfo(np.float64).eps
 BOXES_PER_CALL = 32
@@ -195,7 +199,7 @@ def sampled_distance(
     return SampledDistances(distance=distance, z_best=z_best, samples=int(count))
 
 
-def _default_bounds(generator: Network, linear_bounds, objective_upper, projection: bool):
+def _default_bounds(generator: Network, linear_bounds, objective_upper, projection: bool, alpha_steps: int):
     """The enclosure and projection bound functions; by default one DeepZ pass per batch serves both.
 
     The boxes handed to them are already inside the generator's domain (`certified_distance` restricts the
@@ -215,25 +219,27 @@ def _default_bounds(generator: Network, linear_bounds, objective_upper, projecti
 
     enclose = linear_bounds or (lambda lo, hi: shared(lo, hi).linear_bounds())
     if objective_upper is None and projection:
-        # CROWN's adaptive slopes: optimising them (α-CROWN) saves a few splits here at a higher cost per box
-        # (bench/README.md)
-        objective_upper = lambda lo, hi, c: shared(lo, hi).objective_bound(c, alpha_steps=0)  # noqa: E731
+        objective_upper = lambda lo, hi, c: shared(lo, hi).objective_bound(c, alpha_steps=alpha_steps)  # noqa: E731
     return enclose, objective_upper
+
+
+RECALL_SEARCH = Search(tol=1e-3, max_splits=500, branching="widest", alpha_steps=0, batch_size=1024)
+"""`certified_distance`'s default search. ``branching`` must be ``"widest"`` (the widest latent input);
+``alpha_steps`` are the projection bound's (CROWN's adaptive slopes: optimising them saves a few splits here at
+a higher cost per box, bench/README.md); ``splits_per_round`` sub-boxes are split per image and round (best
+first), at most ``batch_size // 2`` in all (bounded in size-sorted calls of `BOXES_PER_CALL`)."""
 
 
 def certified_distance(
     generator: Network,
     images,
     states,
+    search: Search | None = None,
     *,
     latent_lower,
     latent_upper,
     state_radius: float = 0.0,
-    tol: float = 1e-3,
-    max_splits: int = 500,
     initial_grid: int = 2,
-    boxes_per_image: int = 4,
-    max_batch: int = 1024,
     newton_steps: int = 4,
     linear_bounds: Callable | None = None,
     objective_upper: Callable | None = None,
@@ -241,19 +247,21 @@ def certified_distance(
     progress: Callable[[int, int], None] | None = None,
     chunk: int | None = None,
     workers: int = 1,
+    **overrides: Any,
 ) -> Distances:
     """Certified ``[lower, upper]`` of ``min_{z ∈ latent box} ‖G(z, s_i) − o_i‖₂`` per image, batched B&B.
 
     Arguments:
         generator: ``(z, s) -> image`` (``n_latent + n_state`` inputs, ``m`` outputs, as the images).
         images: ``(N, m)`` or ``(N, 8, 16)``; states: ``(N, n_state)`` physical units.
+        search: the branch and bound (default `RECALL_SEARCH`; ``overrides`` change single fields of it):
+            ``tol`` the target gap ``upper − lower`` per image, ``max_splits`` its budget of sub-box splits
+            (an image that spends it is reported unconverged), ``splits_per_round`` sub-boxes split per image
+            and round, ``batch_size`` twice the most split per round in all, ``max_active`` images in flight,
+            ``alpha_steps`` the projection bound's slope steps.
         latent_lower, latent_upper: ``(n_latent,)`` the latent box (see `latent_box`).
         state_radius: half-width of the state box around each ``s_i`` (0: the state is fixed; the paper 1e-5).
-        tol: target gap ``upper − lower`` per image.
-        max_splits: budget of sub-box splits per image; an image that spends it is reported unconverged.
         initial_grid: each image's latent box starts cut into ``initial_grid^n_latent`` sub-boxes.
-        boxes_per_image: sub-boxes split per image and round (best first); max_batch: sub-boxes bounded per
-            round in all (in size-sorted calls of `BOXES_PER_CALL`).
         newton_steps: projected Newton steps per sub-box (quality of x̄, never soundness).
         linear_bounds: ``(lower, upper) -> (A_lower, b_lower, A_upper, b_upper)`` sound affine bounds of G on
             boxes ``(B, n)``; default `verigan.bounds.linear_bounds` of the generator.
@@ -261,7 +269,7 @@ def certified_distance(
             ``c·G(x)``, for the projection bound (used when given).
         projection: add the projection bound with `verigan.bounds.objective_upper` (CROWN backward). It
             doubles the cost per sub-box and more than halves the splits (published generator, renders).
-        progress: called as ``progress(settled, N)`` after each round (each chunk, with ``chunk``).
+        progress: called as ``progress(settled, N)`` as images settle (each chunk, with ``chunk``).
         chunk: images per independent search (default: all in one). Results depend on the chunking, never on
             ``workers``.
         workers: processes working on the chunks (each with one BLAS thread; needs the default bound
@@ -270,8 +278,13 @@ def certified_distance(
     Returns:
         `Distances`. Why sound: every sub-box's lower bound is a float64-safe lower bound of f over the box
         (module docstring), every upper bound is attained at a concrete latent point, and a box is dropped
-        only when its lower bound is at least the image's upper bound.
+        only when its lower bound is within tol of the image's upper bound, and then its lower bound is kept.
     """
+    search = search_of(search or RECALL_SEARCH, overrides)
+    if search.branching != "widest":
+        raise InputError(
+            f'recall bisects the widest latent input: search.branching {search.branching!r} must be "widest"'
+        )
     images, states, lat_lo, lat_hi = _check(generator, images, states, latent_lower, latent_upper)
     if workers < 1 or (chunk is not None and chunk < 1):
         raise InputError("`workers` and `chunk` must be at least 1")
@@ -282,116 +295,94 @@ def certified_distance(
             latent_lower=lat_lo,
             latent_upper=lat_hi,
             state_radius=state_radius,
-            tol=tol,
-            max_splits=max_splits,
             initial_grid=initial_grid,
-            boxes_per_image=boxes_per_image,
-            max_batch=max_batch,
             newton_steps=newton_steps,
             linear_bounds=linear_bounds,
             objective_upper=objective_upper,
             projection=projection,
         )
-        return _in_chunks(generator, images, states, options, chunk or 250, workers, progress)
-    if not (tol > 0 and np.isfinite(tol)):
-        raise InputError(f"`tol` must be positive, got {tol!r}")
-    if max_splits < 0 or initial_grid < 1 or boxes_per_image < 1 or max_batch < 2:
-        raise InputError("`max_splits` ≥ 0, `initial_grid` ≥ 1, `boxes_per_image` ≥ 1 and `max_batch` ≥ 2 needed")
+        return _in_chunks(generator, images, states, search, options, chunk or 250, workers, progress)
+    if initial_grid < 1:
+        raise InputError(f"`initial_grid` must be at least 1, got {initial_grid!r}")
     if not (state_radius >= 0 and np.isfinite(state_radius)):
         raise InputError(f"`state_radius` must be ≥ 0, got {state_radius!r}")
-    enclose, project = _default_bounds(generator, linear_bounds, objective_upper, projection)
+    enclose, project = _default_bounds(generator, linear_bounds, objective_upper, projection, search.alpha_steps)
     n_img, n_lat = images.shape[0], lat_lo.size
-    say = progress or (lambda done, total: None)
-
     # Whole boxes (latent × state), restricted to the generator's domain (where its clip is the identity).
     full_lo = np.concatenate([np.broadcast_to(lat_lo, (n_img, n_lat)), states - state_radius], axis=1)
     full_hi = np.concatenate([np.broadcast_to(lat_hi, (n_img, n_lat)), states + state_radius], axis=1)
     full_lo, full_hi = generator.restrict_box(full_lo, full_hi)
+    bounds = partial(_box_lower_bounds, enclose, project, generator, n_lat=n_lat, newton_steps=newton_steps)
+    state = _Distance(search, bounds, images, states, full_lo, full_hi, n_lat, initial_grid)
+    settled = [0]
 
-    # Initial sub-boxes: a grid over the latent dimensions.
-    edges = np.linspace(0.0, 1.0, initial_grid + 1)
-    cells = np.stack(np.meshgrid(*[np.arange(initial_grid)] * n_lat, indexing="ij"), axis=-1).reshape(-1, n_lat)
-    width = full_hi - full_lo
-    owner = np.repeat(np.arange(n_img), len(cells))
-    lo = full_lo[owner].copy()
-    hi = full_hi[owner].copy()
-    tiles = np.tile(cells, (n_img, 1))
-    lo[:, :n_lat] = full_lo[owner, :n_lat] + edges[tiles] * width[owner, :n_lat]
-    hi[:, :n_lat] = full_lo[owner, :n_lat] + edges[tiles + 1] * width[owner, :n_lat]
-    hi[:, :n_lat] = np.where(tiles + 1 == initial_grid, full_hi[owner, :n_lat], hi[:, :n_lat])
+    def say(group: OptimizeResult) -> None:
+        settled[0] += group.index.size
+        if progress is not None:
+            progress(settled[0], n_img)
 
-    upper = np.full(n_img, np.inf)
-    z_best = np.broadcast_to((full_lo[:, :n_lat] + full_hi[:, :n_lat]) / 2, (n_img, n_lat)).copy()
-    splits = np.zeros(n_img, dtype=np.int64)
+    r = state.run(say)
+    lower, upper = -r.bound, -r.value
+    return Distances(lower, upper, r.point, r.converged, r.n_splits, float(search.tol))
 
-    def assess(lo, hi, owner):
-        """Lower bounds of the boxes, and the upper bounds their x̄ attain (updating `upper`, `z_best`).
+
+class _Distance(BranchAndBound):
+    """`certified_distance` as the shared branch and bound: it maximises minus the distance, so a sub-box's
+    upper bound is minus its lower bound on the distance and the distances attained at x̄ raise the best
+    values. Pruning within tol and keeping the pruned bounds reports what dropping only the sub-boxes whose lower
+    bound reaches the upper bound does: a sub-box within tol of it is never split again (the upper bound only
+    falls), so it counts in the lower bound just as a kept one does. The latent box starts cut into a grid;
+    each sub-box is bisected along its widest latent input."""
+
+    def __init__(self, search: Search, bounds, images, states, full_lo, full_hi, n_lat: int, initial_grid: int):
+        super().__init__(search, full_lo.shape[1], (full_lo[:, :n_lat] + full_hi[:, :n_lat]) / 2)
+        self.cap = search.batch_size // 2
+        self.bounds, self.images, self.states = bounds, images, states
+        self.full_lo, self.full_hi, self.n_lat, self.initial_grid = full_lo, full_hi, n_lat, initial_grid
+
+    def roots(self, problems: IntArray) -> Pool:
+        """A grid of ``initial_grid^n_latent`` sub-boxes over each image's latent box."""
+        n_lat, grid, full_lo, full_hi = self.n_lat, self.initial_grid, self.full_lo, self.full_hi
+        edges = np.linspace(0.0, 1.0, grid + 1)
+        cells = np.stack(np.meshgrid(*[np.arange(grid)] * n_lat, indexing="ij"), axis=-1).reshape(-1, n_lat)
+        width = full_hi - full_lo
+        owner = np.repeat(problems, len(cells))
+        lo, hi = full_lo[owner].copy(), full_hi[owner].copy()
+        tiles = np.tile(cells, (problems.size, 1))
+        lo[:, :n_lat] = full_lo[owner, :n_lat] + edges[tiles] * width[owner, :n_lat]
+        hi[:, :n_lat] = full_lo[owner, :n_lat] + edges[tiles + 1] * width[owner, :n_lat]
+        hi[:, :n_lat] = np.where(tiles + 1 == grid, full_hi[owner, :n_lat], hi[:, :n_lat])
+        return self.bound(lo, hi, owner)
+
+    def children(self, parents: Pool, lo: Array, hi: Array) -> Pool:
+        return self.bound(lo, hi, np.concatenate([parents.owner, parents.owner]))
+
+    def bound(self, lo: Array, hi: Array, owner: IntArray) -> Pool:
+        """Minus the lower bounds of the boxes; the distances their x̄ attain raise the best values.
 
         Boxes are bounded in chunks of similar size: a chunk costs as much as its box with the most unstable
         neurons.
         """
-        lb = np.empty(len(owner))
+        n_lat = self.n_lat
+        ub = np.empty(len(owner))
         for sl in similar_sizes(lo[:, :n_lat], hi[:, :n_lat], BOXES_PER_CALL):
-            lb[sl], xbar, d = _box_lower_bounds(
-                enclose,
-                project,
-                generator,
-                lo[sl],
-                hi[sl],
-                images[owner[sl]],
-                states[owner[sl]],
-                n_lat,
-                newton_steps,
-            )
-            _update_best(upper, z_best, owner[sl], d, xbar[:, :n_lat])
-        return lb
-
-    lb = assess(lo, hi, owner)
-    while True:
-        lower = _group_min(lb, owner, n_img, upper)
-        open_ = (upper - lower > tol) & (splits < max_splits)
-        say(int(n_img - open_.sum()), n_img)
-        if not open_.any():
-            break
-        keep = lb < upper[owner]
-        lo, hi, owner, lb = lo[keep], hi[keep], owner[keep], lb[keep]
-        candidate = open_[owner] & (lb < upper[owner] - tol)
-        idx = np.flatnonzero(candidate)
-        idx = idx[select_per_owner(lb[idx], owner[idx], np.minimum(boxes_per_image, max_splits - splits))]
-        idx = idx[: max_batch // 2]
-        sel_lo, sel_hi, sel_owner = lo[idx], hi[idx], owner[idx]
-        new_lo, new_hi = bisect(sel_lo, sel_hi, np.argmax(sel_hi[:, :n_lat] - sel_lo[:, :n_lat], axis=1))
-        new_owner = np.concatenate([sel_owner, sel_owner])
-        new_lb = assess(new_lo, new_hi, new_owner)
-        np.add.at(splits, sel_owner, 1)
-        rest = np.ones(len(owner), dtype=bool)
-        rest[idx] = False
-        lo = np.concatenate([lo[rest], new_lo])
-        hi = np.concatenate([hi[rest], new_hi])
-        owner = np.concatenate([owner[rest], new_owner])
-        lb = np.concatenate([lb[rest], new_lb])
-
-    lower = _group_min(lb, owner, n_img, upper)
-    return Distances(
-        lower=lower,
-        upper=upper,
-        z_best=z_best,
-        converged=upper - lower <= tol,
-        splits=splits,
-        tol=float(tol),
-    )
+            lb, xbar, d = self.bounds(lo[sl], hi[sl], self.images[owner[sl]], self.states[owner[sl]])
+            ub[sl] = -lb
+            self.attain(owner[sl], -d, xbar[:, :n_lat])
+        score = np.concatenate([hi[:, :n_lat] - lo[:, :n_lat], np.full((len(owner), lo.shape[1] - n_lat), -1.0)], 1)
+        return Pool(lo, hi, ub, score, owner)
 
 
 def _chunk_job(args) -> Distances:
-    generator, images, states, options = args
-    return certified_distance(generator, images, states, **options)
+    generator, images, states, search, options = args
+    return certified_distance(generator, images, states, search, **options)
 
 
-def _in_chunks(generator, images, states, options, chunk, workers, progress) -> Distances:
+def _in_chunks(generator, images, states, search, options, chunk, workers, progress) -> Distances:
     """`certified_distance` on chunks of ``chunk`` images, in order or in ``workers`` spawned processes."""
     n = images.shape[0]
     chunks = spans(n, chunk)
-    jobs = [(generator, images[sp], states[sp], options) for sp in chunks]
+    jobs = [(generator, images[sp], states[sp], search, options) for sp in chunks]
     say = progress or (lambda done, total: None)
     parts: dict[int, Distances] = {}
     for k, part in in_processes(_chunk_job, jobs, workers):
@@ -406,24 +397,6 @@ def _in_chunks(generator, images, states, options, chunk, workers, progress) -> 
         splits=np.concatenate([d.splits for d in ordered]),
         tol=ordered[0].tol,
     )
-
-
-def _group_min(values: Array, owner: IntArray, n: int, cap: Array) -> Array:
-    """Per-image minimum of ``values`` (images without boxes get ``cap``), never above ``cap``."""
-    out = np.full(n, np.inf)
-    np.minimum.at(out, owner, values)
-    return np.minimum(out, cap)
-
-
-def _update_best(upper: Array, z_best: Array, owner: IntArray, d: Array, z: Array) -> None:
-    """Lower ``upper[i]`` (and move ``z_best[i]``) where a candidate of image i is closer."""
-    order = np.lexsort((d, owner))
-    first = np.r_[True, np.diff(owner[order]) != 0]
-    best = order[first]
-    img = owner[best]
-    better = d[best] < upper[img]
-    upper[img[better]] = d[best[better]]
-    z_best[img[better]] = z[best[better]]
 
 
 def _concretise(a: Array, b: Array, c: Array, r: Array, sign: float) -> Array:
@@ -443,7 +416,7 @@ def _pieces(a_l, b_l, a_u, b_u, o, x):
     return below, above
 
 
-def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, n_lat, newton_steps):
+def _box_lower_bounds(enclose, project, generator, lo, hi, targets, states, *, n_lat, newton_steps):
     """Sound lower bounds of min over each box of ‖G(x) − o‖₂, the point x̄ found and ‖G(x̄) − o‖₂ (+ slack).
 
     Arguments: ``enclose(lo, hi)`` -> linear bounds (A_lower, b_lower, A_upper, b_upper),
