@@ -105,6 +105,9 @@ def test_table_refusals(tmp_path, table, message):
         ({"tol": float("inf")}, "settings.tol = inf is out of range"),
         ({"r_max": float("inf")}, "settings.r_max = inf is out of range"),
         ({"seed": -1}, "settings.seed = -1 is out of range"),
+        ({"recall_tol": 0.0}, "settings.recall_tol = 0.0 is out of range"),
+        ({"recall_max_splits": -1}, "settings.recall_max_splits = -1 is out of range"),
+        ({"recall_max_splits": 2.5}, "settings.recall_max_splits must be int"),
     ],
 )
 def test_settings_refusals(tmp_path, settings, message):
@@ -168,3 +171,20 @@ def test_a_problem_missing_a_network_is_one_error():
 
     with pytest.raises(ProblemError, match="embedded: no generator"):
         load_networks(dataclasses.replace(embedded_problem(), generator=None))
+
+
+def test_the_recall_settings_are_one_search_named_by_their_aliases(tmp_path):
+    """``recall_tol`` and ``recall_max_splits`` are the fields of one `Search`, the recall stage's, over
+    `RECALL_SEARCH` (the widest latent input, CROWN's slopes); the control bounds' search is another."""
+    from verigan.recall import RECALL_SEARCH
+
+    s = load_problem(write_problem(tmp_path, recall_tol=0.02, recall_max_splits=7)).settings
+    assert s.recall_search == RECALL_SEARCH.replace(tol=0.02, max_splits=7)
+    assert (s.recall_tol, s.recall_max_splits, s.tol, s.max_splits) == (0.02, 7, 0.01, 4)
+    flat = s.flat()
+    assert (flat["recall_tol"], flat["recall_max_splits"]) == (0.02, 7) and "recall_search" not in flat
+    assert Settings().recall_search == RECALL_SEARCH.replace(tol=0.01, max_splits=60)
+    # the recall store's key names tol and max_splits, as before, and the other fields only off their defaults
+    default = Settings().recall_search
+    assert s.recall_search.key_fields(default, always=("tol", "max_splits")) == {"tol": 0.02, "max_splits": 7}
+    assert default.replace(batch_size=64).key_fields(default, always=("tol",)) == {"tol": 0.01, "batch_size": 64}

@@ -17,7 +17,7 @@ import click
 import numpy as np
 
 from verigan._errors import InputError
-from verigan.cli._options import load_network, network_conventions, workers_option, write_npz
+from verigan.cli._options import load_network, make_search, network_conventions, workers_option, write_npz
 
 EMBEDDED = "embedded:"
 
@@ -133,12 +133,13 @@ def cli(
     input_scale,
 ):
     """Certified nearest-generated-image distances and recall curves."""
-    from verigan.recall import certified_distance, latent_box, sampled_distance
+    from verigan.recall import RECALL_SEARCH, certified_distance, latent_box, sampled_distance
 
     if out.suffix != ".npz":
         raise InputError(f"--out {out}: expected a .npz path")
     if out.is_dir():
         raise InputError(f"--out {out}: cannot write (Is a directory)")
+    search = make_search(RECALL_SEARCH, {"tol": tol, "max_splits": max_splits})
     images, states = read_data(data)
     if max_images is not None:
         images, states = images[:max_images], states[:max_images]
@@ -167,11 +168,10 @@ def cli(
                 net,
                 images,
                 states[:, :2],
+                search,
                 latent_lower=lo,
                 latent_upper=hi,
                 state_radius=state_radius,
-                tol=tol,
-                max_splits=max_splits,
                 progress=progress,
                 chunk=chunk,
                 workers=workers,

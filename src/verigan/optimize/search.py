@@ -54,14 +54,15 @@ class Search:
             if not ok(value):
                 raise SearchError(name, value, what)
 
-    def key_fields(self) -> dict[str, Any]:
-        """The fields that name stored results: those keyed since stores had keys, and the others only when
-        not at their default (so that stores written before they were settable stay valid)."""
-        default = Search()
+    def key_fields(self, default: Search | None = None, always: tuple[str, ...] | None = None) -> dict[str, Any]:
+        """The fields that name stored results: those keyed since stores had keys (``always``, by default the
+        control bounds'), and the others only when not at their ``default`` (by default `Search()`), so that
+        stores written before they were settable stay valid."""
+        default, always = default or Search(), _KEYED_BEFORE if always is None else always
         return {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
-            if f.name in _KEYED_BEFORE or getattr(self, f.name) != getattr(default, f.name)
+            if f.name in always or getattr(self, f.name) != getattr(default, f.name)
         }
 
     def replace(self, **changes: Any) -> Search:

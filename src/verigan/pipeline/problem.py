@@ -67,6 +67,7 @@ from verigan._errors import InputError, ProblemError
 from verigan.optimize.search import Search, SearchError
 from verigan.reach.cells import RUNWAY_SAFE_LOWER, RUNWAY_SAFE_UPPER
 from verigan.reach.dynamics import PAPER_COEFFS as PAPER_COEFFS
+from verigan.recall.distance import RECALL_SEARCH
 
 EMBEDDED = "embedded:"
 TAXI = "taxi"
@@ -106,34 +107,47 @@ class Settings:
     ``search`` is the branch and bound of every control bound (the TOML file and the command line give its
     fields at the top level of ``[settings]``: ``tol``, ``max_splits``, ...; ``settings.tol`` reads them).
     ``chunk_size`` cells form one independent `control_bounds` call, stored as one unit: results never depend
-    on what else ran, so resumed, parallel and serial runs agree exactly.
+    on what else ran, so resumed, parallel and serial runs agree exactly. ``recall_search`` is the branch and
+    bound of the recall stage's certified distances (``[settings]`` gives its fields as `RECALL_ALIASES`:
+    ``recall_tol``, ``recall_max_splits``).
     """
 
     search: Search = Search(tol=0.01, max_splits=250)
     chunk_size: int = 64
     grid_exit: str = "clamp"
     recall_images: int = 500
-    recall_tol: float = 0.01
-    recall_max_splits: int = 60
+    recall_search: Search = RECALL_SEARCH.replace(tol=0.01, max_splits=60)
     recall_chunk: int = 50
     r_max: float = 1.0
     simulate: bool = True
     seed: int = 8
 
     def __getattr__(self, name: str):
-        """The fields of `search` read as settings (``settings.tol``), as the TOML file writes them."""
+        """The fields of `search` and `RECALL_ALIASES` read as settings (``settings.tol``,
+        ``settings.recall_tol``), as the TOML file writes them."""
         if name in SEARCH_FIELDS:
             return getattr(self.search, name)
+        if name in RECALL_ALIASES:
+            return getattr(self.recall_search, RECALL_ALIASES[name])
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def flat(self) -> dict:
-        """The settings as the TOML ``[settings]`` table writes them: the search fields, then the others."""
-        rest = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "search"}
+        """The settings as the TOML ``[settings]`` table writes them: the search fields, then the others (the
+        recall search by its aliases)."""
+        rest: dict = {}
+        for f in dataclasses.fields(self):
+            if f.name == "recall_search":
+                rest.update({k: getattr(self.recall_search, v) for k, v in RECALL_ALIASES.items()})
+            elif f.name != "search":
+                rest[f.name] = getattr(self, f.name)
         return {**dataclasses.asdict(self.search), **rest}
 
 
 SEARCH_FIELDS = tuple(f.name for f in dataclasses.fields(Search))
 """The `Search` fields, given at the top level of ``[settings]``."""
+
+RECALL_ALIASES = {"recall_tol": "tol", "recall_max_splits": "max_splits"}
+"""The ``[settings]`` names of `Settings.recall_search`'s fields (the others keep `RECALL_SEARCH`'s values)."""
 
 
 REACH_METHODS = ("paper", "subcell", "unrolled")
@@ -430,15 +444,23 @@ def settings_from(path, table: dict, base: Settings | None = None) -> Settings:
 
 
 def replace_settings(settings: Settings, changes: dict, *, source: str = "settings") -> Settings:
-    """``settings`` with ``changes`` by their ``[settings]`` names (a `Search` field goes to ``search``),
-    checked (`check_settings`)."""
-    search = {k: v for k, v in changes.items() if k in SEARCH_FIELDS}
-    rest = {k: v for k, v in changes.items() if k not in SEARCH_FIELDS}
-    try:
-        new = dataclasses.replace(settings, search=settings.search.replace(**search), **rest)
-    except SearchError as e:
-        raise ProblemError(f"{source}: settings.{e.field} = {e.value!r} is out of range") from None
+    """``settings`` with ``changes`` by their ``[settings]`` names (a `Search` field goes to ``search``, a
+    `RECALL_ALIASES` one to ``recall_search``), checked (`check_settings`)."""
+    rest = {k: v for k, v in changes.items() if k not in SEARCH_FIELDS and k not in RECALL_ALIASES}
+    search = _replace_search(settings.search, changes, {k: k for k in SEARCH_FIELDS}, source)
+    recall = _replace_search(settings.recall_search, changes, RECALL_ALIASES, source)
+    new = dataclasses.replace(settings, search=search, recall_search=recall, **rest)
     return check_settings(new, source=source)
+
+
+def _replace_search(search: Search, changes: dict, names: dict[str, str], source: str) -> Search:
+    """``search`` with the ``changes`` named in ``names`` (``[settings]`` name -> field); a value out of range
+    raises one `ProblemError` by its ``[settings]`` name."""
+    try:
+        return search.replace(**{names[k]: v for k, v in changes.items() if k in names})
+    except SearchError as e:
+        key = next(k for k, f in names.items() if f == e.field)
+        raise ProblemError(f"{source}: settings.{key} = {e.value!r} is out of range") from None
 
 
 def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
@@ -449,8 +471,6 @@ def check_settings(settings: Settings, *, source: str = "settings") -> Settings:
         ("chunk_size", s.chunk_size >= 1),
         ("grid_exit", s.grid_exit in ("clamp", "fail")),
         ("recall_images", s.recall_images >= 0),
-        ("recall_tol", 0 < s.recall_tol < math.inf),
-        ("recall_max_splits", s.recall_max_splits >= 0),
         ("recall_chunk", s.recall_chunk >= 1),
         ("r_max", 0 < s.r_max < math.inf),
         ("seed", s.seed >= 0),

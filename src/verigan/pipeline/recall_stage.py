@@ -8,7 +8,7 @@ import numpy as np
 from verigan._errors import ProblemError
 from verigan._parallel import spans as chunk_spans
 from verigan.networks.network import Network
-from verigan.pipeline.problem import Problem
+from verigan.pipeline.problem import Problem, Settings
 from verigan.pipeline.store import STORE_VERSION, Progress, Store, key_of, no_progress
 from verigan.recall.distance import Distances, RecallResult
 
@@ -47,8 +47,7 @@ def compute_recall(
         {
             "stage": "recall",
             "version": STORE_VERSION,
-            "tol": s.recall_tol,
-            "max_splits": s.recall_max_splits,
+            **s.recall_search.key_fields(Settings().recall_search, always=("tol", "max_splits")),
             "chunk": s.recall_chunk,
             "latent_bound": problem.latent_bound,
         },
@@ -69,10 +68,9 @@ def compute_recall(
             generator,
             images[sl],
             states[sl, :2],
+            s.recall_search,
             latent_lower=lo,
             latent_upper=hi,
-            tol=s.recall_tol,
-            max_splits=s.recall_max_splits,
         )
         sampled = sampled_distance(generator, images[sl], states[sl, :2], latent_lower=lo, latent_upper=hi)
         done[i] = {
@@ -87,5 +85,5 @@ def compute_recall(
         progress("recall", sl.stop, n)
     a = {k: np.concatenate([done[i][k] for i, _ in spans]) for k in done[spans[0][0]]} if spans else {}
     generated = generator.evaluate(np.c_[a["z_best"], states[:, :2]]).reshape(images.shape)
-    d = Distances(a["lower"], a["upper"], a["z_best"], a["converged"], a["splits"], s.recall_tol)
+    d = Distances(a["lower"], a["upper"], a["z_best"], a["converged"], a["splits"], s.recall_search.tol)
     return RecallResult(d, a["sampled"], images, states, generated, key)

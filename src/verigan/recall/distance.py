@@ -227,7 +227,8 @@ RECALL_SEARCH = Search(tol=1e-3, max_splits=500, branching="widest", alpha_steps
 """`certified_distance`'s default search. ``branching`` must be ``"widest"`` (the widest latent input);
 ``alpha_steps`` are the projection bound's (CROWN's adaptive slopes: optimising them saves a few splits here at
 a higher cost per box, bench/README.md); ``splits_per_round`` sub-boxes are split per image and round (best
-first), at most ``batch_size // 2`` in all (bounded in size-sorted calls of `BOXES_PER_CALL`)."""
+first), at most ``batch_size // 2`` in all (bounded in size-sorted calls of `BOXES_PER_CALL`); ``max_active``
+images are searched at once (the next start as they settle)."""
 
 
 def certified_distance(
