@@ -126,22 +126,23 @@ class Pool:
 
     @classmethod
     def empty(cls, n: int, carry: Carry = ()) -> Pool:
-        return cls(
-            np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), np.empty(0, dtype=np.int64), carry
-        )
+        return cls(np.empty((0, n)), np.empty((0, n)), np.empty(0), np.empty((0, n)), np.empty(0, np.int64), carry)
 
     def keep(self, rows) -> Pool:
         """The sub-boxes ``rows`` (a mask or indices), in that order."""
-        lo, hi, ub, score, owner = (a[rows] for a in (self.lo, self.hi, self.ub, self.score, self.owner))
+        lo, hi, ub, score, owner = (a[rows] for a in self.boxes)
         return Pool(lo, hi, ub, score, owner, tuple(a[rows] for a in self.carry))
 
     def extend(self, other: Pool) -> Pool:
         """These sub-boxes, then ``other``'s."""
-        lo, hi, ub, score, owner = (
-            np.concatenate([getattr(self, f), getattr(other, f)]) for f in ("lo", "hi", "ub", "score", "owner")
+        lo, hi, ub, score, owner = (np.concatenate([a, b]) for a, b in zip(self.boxes, other.boxes, strict=True))
+        return Pool(
+            lo, hi, ub, score, owner, tuple(np.concatenate(p) for p in zip(self.carry, other.carry, strict=True))
         )
-        carry = tuple(np.concatenate(pair) for pair in zip(self.carry, other.carry, strict=True))
-        return Pool(lo, hi, ub, score, owner, carry)
+
+    @property
+    def boxes(self) -> tuple[Array, Array, Array, Array, IntArray]:
+        return self.lo, self.hi, self.ub, self.score, self.owner
 
 
 class _Inheritance:

@@ -224,11 +224,13 @@ def _default_bounds(generator: Network, linear_bounds, objective_upper, projecti
 
 
 RECALL_SEARCH = Search(tol=1e-3, max_splits=500, branching="widest", alpha_steps=0, batch_size=1024)
-"""`certified_distance`'s default search. ``branching`` must be ``"widest"`` (the widest latent input);
-``alpha_steps`` are the projection bound's (CROWN's adaptive slopes: optimising them saves a few splits here at
-a higher cost per box, bench/README.md); ``splits_per_round`` sub-boxes are split per image and round (best
-first), at most ``batch_size // 2`` in all (bounded in size-sorted calls of `BOXES_PER_CALL`); ``max_active``
-images are searched at once (the next start as they settle)."""
+"""`certified_distance`'s default search: ``tol`` is the target gap ``upper − lower`` per image, ``max_splits``
+its budget of sub-box splits (an image that spends it is reported unconverged); ``branching`` must be
+``"widest"`` (the widest latent input); ``alpha_steps`` are the projection bound's (CROWN's adaptive slopes:
+optimising them saves a few splits here at a higher cost per box, bench/README.md); ``splits_per_round``
+sub-boxes are split per image and round (best first), at most ``batch_size // 2`` in all (bounded in
+size-sorted calls of `BOXES_PER_CALL`); ``max_active`` images are searched at once (the next start as they
+settle)."""
 
 
 def certified_distance(
@@ -255,11 +257,8 @@ def certified_distance(
     Arguments:
         generator: ``(z, s) -> image`` (``n_latent + n_state`` inputs, ``m`` outputs, as the images).
         images: ``(N, m)`` or ``(N, 8, 16)``; states: ``(N, n_state)`` physical units.
-        search: the branch and bound (default `RECALL_SEARCH`; ``overrides`` change single fields of it):
-            ``tol`` the target gap ``upper − lower`` per image, ``max_splits`` its budget of sub-box splits
-            (an image that spends it is reported unconverged), ``splits_per_round`` sub-boxes split per image
-            and round, ``batch_size`` twice the most split per round in all, ``max_active`` images in flight,
-            ``alpha_steps`` the projection bound's slope steps.
+        search: the branch and bound (default `RECALL_SEARCH`, which says what each field does here;
+            ``overrides`` change single fields of it).
         latent_lower, latent_upper: ``(n_latent,)`` the latent box (see `latent_box`).
         state_radius: half-width of the state box around each ``s_i`` (0: the state is fixed; the paper 1e-5).
         initial_grid: each image's latent box starts cut into ``initial_grid^n_latent`` sub-boxes.
