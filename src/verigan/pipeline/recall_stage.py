@@ -8,9 +8,9 @@ import numpy as np
 from verigan._errors import ProblemError
 from verigan._parallel import spans as chunk_spans
 from verigan.networks.network import Network
-from verigan.pipeline.problem import Problem, Settings
+from verigan.pipeline.problem import Problem
 from verigan.pipeline.store import STORE_VERSION, Progress, Store, key_of, no_progress
-from verigan.recall.distance import Distances, RecallResult
+from verigan.recall.distance import RECALL_SEARCH, Distances, RecallResult
 
 
 def held_out_set(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +47,7 @@ def compute_recall(
         {
             "stage": "recall",
             "version": STORE_VERSION,
-            **s.recall_search.key_fields(Settings().recall_search, always=("tol", "max_splits")),
+            **s.recall_search.key_fields(RECALL_SEARCH, always=("tol", "max_splits")),
             "chunk": s.recall_chunk,
             "latent_bound": problem.latent_bound,
         },
