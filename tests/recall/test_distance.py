@@ -216,6 +216,14 @@ def test_the_search_is_taken_whole_or_by_field_and_runs_the_loop_of_maximize(rng
     maximize(random_network(rng, [3, 6, 1]), -np.ones((2, 3)), np.ones((2, 3)), [1.0], tol=1e-9, max_splits=3)
     assert {kind for kind, _ in seen} == {"_Distance", "_Maximize"}
     assert max(n for kind, n in seen if kind == "_Distance") == 4
+    # images wait for room in the window of max_active, and progress counts them as they settle
+    seen_progress = []
+    windowed = certified_distance(
+        g, images, states, max_active=2, progress=lambda done, total: seen_progress.append((done, total)), **box
+    )
+    np.testing.assert_array_equal(windowed.converged, windowed.upper - windowed.lower <= windowed.tol)
+    assert np.all(windowed.lower <= windowed.upper) and seen_progress[-1] == (5, 5)
+    assert [done for done, _ in seen_progress] == sorted({done for done, _ in seen_progress})
     with pytest.raises(InputError, match="widest"):
         certified_distance(g, images, states, Search(), **box)
     with pytest.raises(TypeError, match="unknown search setting"):
