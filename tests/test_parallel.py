@@ -27,8 +27,9 @@ def test_no_jobs_give_nothing():
 
 
 def test_the_engine_runs_on_one_blas_thread_whatever_the_caller_allows(monkeypatch):
-    """A threaded BLAS may sum in another order: `maximize` (every control bound) and the ACAS Xu search run their
-    products on one thread, as the workers do, so a bound's bits do not depend on the number of processes."""
+    """A threaded BLAS may sum in another order: `maximize` (every control bound), `certified_distance` and the
+    ACAS Xu search run their products on one thread, as the workers do, so a bound's bits do not depend on the
+    number of processes."""
     import numpy as np
     from threadpoolctl import threadpool_info, threadpool_limits
 
@@ -49,3 +50,12 @@ def test_the_engine_runs_on_one_blas_thread_whatever_the_caller_allows(monkeypat
         outside = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
     assert seen and set(seen) == {1}
     assert set(outside) == {2}  # the caller's setting is given back
+
+
+def test_every_engine_entry_runs_on_one_blas_thread():
+    import verigan.optimize.bab as bab
+    import verigan.recall.distance as distance
+    import verigan.verify.search as search
+
+    for fn in (bab.maximize, distance.certified_distance, search.search):
+        assert getattr(fn, "__wrapped__", None) is not None, fn.__qualname__  # wrapped by one_blas_thread

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from verigan._errors import InputError
-from verigan._parallel import in_processes, spans
+from verigan._parallel import in_processes, one_blas_thread, spans
 from verigan._typing import Array, BoolArray, IntArray
 from verigan.bounds.base import similar_sizes
 from verigan.networks.network import Network
@@ -233,6 +233,7 @@ size-sorted calls of `BOXES_PER_CALL`); ``max_active`` images are searched at on
 settle)."""
 
 
+@one_blas_thread()
 def certified_distance(
     generator: Network,
     images,
