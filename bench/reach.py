@@ -116,6 +116,7 @@ def methods_bench(args) -> None:
                 out = multistep.refine_edges(
                     table, bf, init, steps=steps, max_steps=args.max_steps, max_level=args.max_level,
                     budget=args.budget, batch=args.batch, graph_level=args.graph_level, pieces=tuple(args.pieces),
+                    sets_level=args.sets_level,
                     progress=(lambda d: print("   ", d, flush=True)) if args.verbose else None,
                 )  # fmt: skip
             r1, r2, boxes = out.p1, out.p2, out.boxes
@@ -144,6 +145,7 @@ def main(argv=None):
     ap.add_argument("--max-level", type=int, default=2)
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--graph-level", type=int, default=2, help="subcell/unrolled: sub-cell graph, 2^L per side")
+    ap.add_argument("--sets-level", type=int, default=None, help="subcell/unrolled: P2's sets also on 2^S sub-cells")
     ap.add_argument("--pieces", type=int, nargs=2, default=[2, 8], help="subcell/unrolled: heading, steering pieces")
     ap.add_argument("--latent-bound", type=float, default=0.8)
     ap.add_argument("--tol", type=float, default=1e-4)

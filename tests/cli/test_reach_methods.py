@@ -154,3 +154,16 @@ def test_paper_from_a_network_is_paper_from_its_table(tmp_path, small_net):
     s = np.load(tmp_path / "tab.npz")
     for key in ("safe", "failing", "reach", "converged_step", "times", "left_grid", "reached_unknown"):
         assert np.array_equal(r[key], s[key]), key
+
+
+def test_sets_level_intersects_finer_sets_and_is_recorded(tmp_path, small_net):
+    path, _ = small_net
+    plain, finer = tmp_path / "plain.npz", tmp_path / "finer.npz"
+    common = ("--method", "subcell", "--max-level", "1", "--graph-level", "1")
+    assert main(_args(path, plain, *common)) == 0
+    assert main(_args(path, finer, *common, "--sets-level", "3", "--store", str(tmp_path / "plain_store"))) == 0
+    a, b = np.load(plain), np.load(finer)
+    assert int(a["sets_level"]) == -1 and int(b["sets_level"]) == 3
+    assert np.array_equal(a["safe"], b["safe"])  # P1 is the graph's
+    k = min(a["reach"].shape[0], b["reach"].shape[0])
+    assert (b["reach"][:k] <= a["reach"][:k]).all()  # each set within the graph's

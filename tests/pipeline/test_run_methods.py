@@ -15,9 +15,10 @@ from verigan.pipeline.run import run
 
 def test_run_with_the_unrolled_method_names_it_and_keeps_the_paper_beside_it(tmp_path):
     problem = load_problem(
-        write_problem(tmp_path / "p", '[reach]\nmethod = "unrolled"\nmax_level = 1', grid=(8, 8), max_splits=20)
-    )
-    assert problem.reach.method == "unrolled" and problem.reach.steps_per_edge == 2
+        write_problem(tmp_path / "p", '[reach]\nmethod = "unrolled"\nmax_level = 1\nsets_level = 3', grid=(8, 8),
+                      max_splits=20)
+    )  # fmt: skip
+    assert problem.reach.method == "unrolled" and problem.reach.steps_per_edge == 2 and problem.reach.sets_level == 3
     summary = run(problem, tmp_path / "out")
     h, r = summary["headline"], summary["reach"]
     assert h["reach_method"] == "unrolled" and h["steps_per_edge"] == 2
@@ -25,6 +26,7 @@ def test_run_with_the_unrolled_method_names_it_and_keeps_the_paper_beside_it(tmp
     assert h["p2_converged_step"] is None or h["p2_converged_step"] % 2 == 0
     page = (tmp_path / "out" / "report.html").read_text()
     assert "Reachability method: <b>unrolled</b>" in page and "<th>paper</th><th>unrolled</th>" in page
+    assert r["sets_level"] == 3 and "also propagated on 8 × 8 sub-cells" in page
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["headline"]["reach_method"] == "unrolled"
     again = run(problem, tmp_path / "out")  # everything found in the store
     assert again["headline"] == summary["headline"] and again["reach"]["boxes_computed"] == 0
@@ -44,6 +46,7 @@ def test_the_default_method_is_the_papers(tmp_path):
         ("[reach]\nbudget = -1", "reach.budget: -1"),
         ("[reach]\nmax_level = 9", "reach.max_level: 9"),
         ("[reach]\ngraph_level = 4", "reach.graph_level: 4"),
+        ("[reach]\nsets_level = 5", "reach.sets_level: 5: must be between 0 and 4"),
         ("[reach]\npieces = [2, 0]", "reach.pieces: 2 × 0: each must be between 1 and 64"),
         ("[reach]\npieces = [2]", "reach.pieces: must be a list of 2 integers"),
         ("[reach]\nsteps = 2", "unknown key reach.steps"),

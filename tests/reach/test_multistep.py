@@ -157,11 +157,12 @@ def test_the_composed_paper_graph_gives_the_papers_sets_every_m_steps_and_the_sa
 
 
 @pytest.mark.parametrize(
-    ("steps", "max_level", "graph_level", "pieces"),
-    [(1, 2, 0, (1, 1)), (2, 1, 0, (1, 1)), (3, 1, 0, (1, 1)), (1, 1, 1, (2, 4)), (2, 0, 1, (1, 4)), (1, 0, 2, (1, 1))],
-)
+    ("steps", "max_level", "graph_level", "pieces", "sets_level"),
+    [(1, 2, 0, (1, 1), None), (2, 1, 0, (1, 1), None), (3, 1, 0, (1, 1), 2), (1, 1, 1, (2, 4), 3),
+     (2, 0, 1, (1, 4), 3), (1, 0, 2, (1, 1), None)],
+)  # fmt: skip
 def test_closed_loops_stay_in_the_reported_sets_and_on_the_runway_from_safe_cells(
-    rng, steps, max_level, graph_level, pieces
+    rng, steps, max_level, graph_level, pieces, sets_level
 ):
     net = steering_network(rng)
     g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
@@ -169,8 +170,21 @@ def test_closed_loops_stay_in_the_reported_sets_and_on_the_runway_from_safe_cell
     part = t.partition
     init = p2.initial_set(part, [-10.0, -10.0], [10.0, 10.0])
     out = multistep.refine_edges(
-        t, _engine(net), init, steps=steps, max_level=max_level, max_steps=40, graph_level=graph_level, pieces=pieces
-    )
+        t, _engine(net), init, steps=steps, max_level=max_level, max_steps=40, graph_level=graph_level, pieces=pieces,
+        sets_level=sets_level,
+    )  # fmt: skip
+    if sets_level is not None:  # the intersection of the graph's sets and the finer ones, each sound
+        graph_only = multistep.refine_edges(
+            t, _engine(net), init, steps=steps, max_level=max_level, max_steps=40, graph_level=graph_level,
+            pieces=pieces,
+        )  # fmt: skip
+        finer = multistep.sub_cell_sets(t, init, sets_level, max_steps=40 + steps, pieces=pieces)
+        assert out.sets_level == sets_level and out.p2.converged_step >= 0
+        for k in range(out.p2.reach.shape[0]):
+            g_k = graph_only.p2.reach[min(k, graph_only.p2.reach.shape[0] - 1)]
+            f_k = finer.reach[min(steps * k, finer.reach.shape[0] - 1)]
+            assert np.array_equal(out.p2.reach[k], g_k & f_k)
+        assert out.p2.reach[-1].sum() <= graph_only.p2.reach[-1].sum()
     assert out.stopped == "settled" and (out.rounds > 0 or max_level == 0)
     assert out.p1.safe.shape == out.p2.reach[0].shape == out.level.shape == out.may_fail.shape == (part.n_cells,)
     paper = multistep.solve(multistep.base_edges(t, steps), part.off_runway(), init, max_steps=40)
@@ -286,3 +300,31 @@ def test_the_automatic_graph_level_is_the_finest_whose_edges_fit(monkeypatch):
     with pytest.raises(ProblemError, match="3-step edges"):
         multistep.refine_edges(t, _law(2.0), init, steps=3, budget=0.0, graph_level=2)
     assert multistep.refine_edges(t, _law(2.0), init, steps=1, budget=0.0, graph_level=None).graph_level == 2
+
+
+@pytest.mark.parametrize(
+    ("level", "pieces", "grid_exit", "margin"),
+    [(0, (1, 1), "clamp", 0.0), (1, (2, 4), "clamp", 0.0), (2, (1, 1), "clamp", 0.0), (1, (2, 8), "fail", 0.01)],
+)
+def test_sub_cell_sets_are_the_sets_of_the_sub_cell_graph(level, pieces, grid_exit, margin):
+    """Propagating the sets themselves gives what P2 gives on the subdivided table's graph, step for step (with
+    cells without bounds, and bounds the corner rule cannot use, among them)."""
+    g = grid(p=(-11.0, 11.0, 16), theta=(-30.0, 30.0, 16))
+    t = linear_table(g, widen=1.5)
+    phi_min, phi_max = t.phi_min.copy(), t.phi_max.copy()
+    phi_min[[5, 200]] = np.nan  # no bounds: off the initial region's paths, then on them
+    phi_max[[5, 200]] = np.nan
+    phi_max[3] = 95.0  # unusable: |φ| ≥ 90°
+    t = ControlTable(t.partition, phi_min, phi_max, t.gap_min, t.gap_max, t.converged)
+    for lower, upper in (([-10.0, -10.0], [10.0, 10.0]), ([2.0, 0.0], [4.0, 5.0]), ([-1.0, -1.0], [1.0, 1.0])):
+        init = p2.initial_set(t.partition, lower, upper)
+        got = multistep.sub_cell_sets(t, init, level, max_steps=30, pieces=pieces, grid_exit=grid_exit, margin=margin)
+        fine, base = multistep.subdivide(t, level)
+        want = p2.solve(
+            multistep.split_graph(fine, pieces, grid_exit=grid_exit, margin=margin), init[base], max_steps=30
+        )
+        assert got.converged_step == want.converged_step
+        assert np.array_equal(got.reach, np.stack([np.bincount(base, weights=r, minlength=g.n_cells) > 0
+                                                   for r in want.reach]))  # fmt: skip
+        assert np.array_equal(got.left_grid, want.left_grid)
+        assert np.array_equal(got.reached_unknown, want.reached_unknown)

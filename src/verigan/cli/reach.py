@@ -37,7 +37,15 @@ from verigan.cli._options import (
 )
 from verigan.optimize.search import Search
 from verigan.pipeline.networks import load_networks
-from verigan.pipeline.problem import MAX_GRAPH_LEVEL, MAX_PIECES, PAPER_COEFFS, Problem, ReachSettings, embedded_problem
+from verigan.pipeline.problem import (
+    MAX_GRAPH_LEVEL,
+    MAX_PIECES,
+    MAX_SETS_LEVEL,
+    PAPER_COEFFS,
+    Problem,
+    ReachSettings,
+    embedded_problem,
+)
 from verigan.pipeline.reach_stage import reachability, refined_reachability
 
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
@@ -157,6 +165,13 @@ TAXI = embedded_problem()
     help="subcell/unrolled: each step taken in NT heading × NF steering pieces (1 1: the corner rule's one box).",
 )
 @click.option(
+    "--sets-level",
+    type=click.IntRange(min=0, max=MAX_SETS_LEVEL),
+    default=None,
+    help="subcell/unrolled: P2's sets also propagated on sub-cells 2^S × 2^S per cell (the table's bounds, no "
+    "graph) and intersected with the graph's [default: none].",
+)
+@click.option(
     "--batch",
     type=click.IntRange(min=1),
     default=256,
@@ -207,6 +222,7 @@ def cli(
     max_level,
     graph_level,
     pieces,
+    sets_level,
     batch,
     sub_tol,
     sub_max_splits,
@@ -262,7 +278,7 @@ def cli(
     sub = {k: v for k, v in {"tol": sub_tol, "max_splits": sub_max_splits}.items() if v is not None}
     reach = ReachSettings(
         method, steps_per_edge, math.inf if budget is None else budget, max_level, graph_level=graph_level,
-        pieces=tuple(pieces), batch=batch, margin=margin,
+        pieces=tuple(pieces), batch=batch, margin=margin, sets_level=sets_level,
         search=search.replace(**sub) if sub and method != "paper" else None,  # --sub-* only for refinement
     )  # fmt: skip
     problem = flags_problem(
@@ -416,6 +432,8 @@ def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:
     edge = f"{steps}-step edges" if steps > 1 else "one-step edges"
     k, (n_t, n_f) = 1 << out.graph_level, out.pieces
     edge += f" over {k} × {k} sub-cells per cell, steps in {n_t} × {n_f} pieces"
+    if out.sets_level is not None:
+        edge += f", sets also on {1 << out.sets_level} × {1 << out.sets_level} sub-cells"
     click.echo(
         f"{method:11s} P1 {int(r1.safe[on].sum())} of {int(on.sum())} on-runway cells certified safe "
         f"({100 * r1.safe[on].mean():.1f}%; paper {int(paper.p1.safe[on].sum())})"

@@ -36,6 +36,7 @@ The TOML file (paths relative to the file; every key optional unless said)::
     max_level = 2                       # finest sub-cells: 2^max_level per side
     graph_level = 2                     # subcell/unrolled: graph nodes are sub-cells, 2^L per side (absent: auto)
     pieces = [2, 8]                     # subcell/unrolled: each step taken in (heading, steering) pieces
+    sets_level = 3                      # subcell/unrolled: P2's sets also on sub-cells 2^L per side (absent: none)
 
     [settings]                          # how hard to try (`Settings`); overridable from the command line
     tol = 0.01
@@ -157,6 +158,8 @@ MAX_GRAPH_LEVEL = 3
 """Deepest sub-cell graph: 8 × 8 nodes per cell (the graph grows with 16^level edges per cell)."""
 MAX_PIECES = 64
 """Most pieces per dimension of one step."""
+MAX_SETS_LEVEL = 4
+"""Finest sub-cells P2's sets are propagated on: 16 × 16 per cell (`verigan.reach.multistep.sub_cell_sets`)."""
 
 
 @dataclass(frozen=True)
@@ -169,7 +172,9 @@ class ReachSettings:
     (None: the finest up to 2 whose edges fit), ``pieces`` the (heading, steering) pieces each step is taken in
     (`verigan.reach.multistep.split_step`), ``batch`` cells refined per round, ``search`` the branch and bound of
     the sub-cells and carried boxes (None: the table's). ``margin`` widens every successor box outward (m,
-    degrees; 0 is the paper's rule), for every method.
+    degrees; 0 is the paper's rule), for every method. ``sets_level``: P2's sets are also propagated on sub-cells
+    2^sets_level per side with the table's bounds and intersected with the graph's
+    (`verigan.reach.multistep.sub_cell_sets`; None: the graph's alone).
     """
 
     method: str = "paper"
@@ -181,6 +186,7 @@ class ReachSettings:
     batch: int = 256
     margin: float = 0.0
     search: Search | None = None
+    sets_level: int | None = None
 
 
 @dataclass(frozen=True)
@@ -290,7 +296,7 @@ _TABLES = {
     "state": {"names", "lower", "upper", "grid"},
     "failure": {"safe_lower", "safe_upper"},
     "initial": {"lower", "upper", "max_steps"},
-    "reach": {"method", "steps_per_edge", "budget", "max_level", "graph_level", "pieces"},
+    "reach": {"method", "steps_per_edge", "budget", "max_level", "graph_level", "pieces", "sets_level"},
 }
 _NETWORK_KEYS = {"file", "nnet_normalization", "input_scale"}
 
@@ -421,7 +427,12 @@ def _reach_settings(c: _Checker, table: dict, dynamics: str) -> ReachSettings:
     pieces = c.integers(table, "reach.pieces", 2, list(ReachSettings.pieces))
     if not all(1 <= n <= MAX_PIECES for n in pieces):
         raise c.fail("reach.pieces", f"{pieces[0]} × {pieces[1]}: each must be between 1 and {MAX_PIECES}")
-    return ReachSettings(method, steps, budget, max_level, graph_level, (pieces[0], pieces[1]))
+    sets_level = None
+    if "sets_level" in table:
+        sets_level = c.integer(table, "reach.sets_level", 0)
+        if not 0 <= sets_level <= MAX_SETS_LEVEL:
+            raise c.fail("reach.sets_level", f"{sets_level}: must be between 0 and {MAX_SETS_LEVEL}")
+    return ReachSettings(method, steps, budget, max_level, graph_level, (pieces[0], pieces[1]), sets_level=sets_level)
 
 
 def settings_from(path, table: dict, base: Settings | None = None) -> Settings:

@@ -51,7 +51,7 @@ def refined_reachability(problem: Problem, table, paper: ReachResult, bounds_fn,
     out = multistep.refine_edges(
         usable, bounds_fn, init, steps=steps, max_steps=problem.max_steps, max_level=rs.max_level,
         grid_exit=s.grid_exit, margin=rs.margin, batch=rs.batch, budget=None if math.isinf(rs.budget) else rs.budget,
-        graph_level=rs.graph_level, pieces=rs.pieces, progress=progress,
+        graph_level=rs.graph_level, pieces=rs.pieces, sets_level=rs.sets_level, progress=progress,
     )  # fmt: skip
     seconds = time.perf_counter() - start
     return RefinedReach(

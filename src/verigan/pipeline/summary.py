@@ -125,6 +125,7 @@ def _refinement(reach: ReachResult) -> dict:
         "boxes_computed": reach.boxes_computed,
         "stopped": out.stopped,
         "graph_level": out.graph_level,
+        "sets_level": out.sets_level,
         "paper_p1_safe_cells": int(paper.p1.safe[~paper.failure].sum()),
         "paper_p2_final_cells": int(paper.p2.reach[-1].sum()),
         "paper_p2_converged_step": int(paper.p2.converged_step),

@@ -223,6 +223,7 @@ def _refined_arrays(result: RefinedReach, paper: dict, shape) -> dict:
         may_fail=out.may_fail.reshape(shape),
         graph_level=np.int64(out.graph_level),
         pieces=np.array(out.pieces, dtype=np.int64),
+        sets_level=np.int64(-1 if out.sets_level is None else out.sets_level),
         refine_history=np.array(out.history, dtype=np.int64).reshape(-1, 3),
         refine_rounds=np.int64(out.rounds),
         refine_boxes=np.int64(out.boxes),

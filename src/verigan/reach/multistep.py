@@ -105,6 +105,7 @@ class Outcome:
         may_fail: (C,) some state of the cell may fail within an edge (`Edges.may_fail`), on the base grid.
         graph_level: the graph's nodes were sub-cells 2^graph_level per side (`refine_edges`).
         pieces: the (heading, steering) pieces each last step was taken in (`split_step`).
+        sets_level: P2's sets also propagated on sub-cells 2^sets_level per side (`sub_cell_sets`), or None.
     """
 
     edges: Edges
@@ -118,6 +119,7 @@ class Outcome:
     may_fail: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     graph_level: int = 0
     pieces: tuple[int, int] = (1, 1)
+    sets_level: int | None = None
 
 
 def step_boxes(lower: Array, upper: Array, phi_min: Array, phi_max: Array) -> tuple[Array, Array, BoolArray]:
@@ -489,12 +491,89 @@ def project(outcome: Outcome, base: IntArray, n_base: int, off_runway: BoolArray
     return dataclasses.replace(outcome, p1=p1r, p2=p2r, level=level, may_fail=any_(outcome.may_fail))
 
 
+def sub_cell_sets(
+    table: ControlTable, initial: BoolArray, level: int, *, max_steps: int, pieces: tuple[int, int] = (1, 1),
+    grid_exit: str = "clamp", margin: float = 0.0,
+) -> p2.P2Result:  # fmt: skip
+    """P2 on the sub-cell grid of ``level`` (`subdivide`: each sub-cell with its cell's bounds) by propagating the
+    sets themselves, read on the base grid (`project`'s rule: a cell is reached when one of its sub-cells is).
+
+    Why: the graph of a fine level is too large to build (every sub-cell with its successors), but P2 only needs
+    the successors of the sub-cells its sets reach, each computed once (``pieces`` as `split_graph`), and a set's
+    successors are marked in one pass (a 2-D difference array over the touched index ranges). The sets are
+    those `verigan.reach.p2.solve` gives on `split_graph` of the subdivided table, without the graph.
+    """
+    fine, base = subdivide(table, level)
+    part = fine.partition
+    grid, n, per = part.grid, part.n_cells, pieces[0] * pieces[1]
+    dom_lo, dom_hi = grid.domain
+    slot = np.full(n, -1, dtype=np.int64)  # row of each sub-cell's successor ranges, once computed
+    usable = np.zeros(n, dtype=bool)
+    leaves = np.zeros(n, dtype=bool)
+    r_lo = np.zeros((0, per, 2), dtype=np.int32)
+    r_hi = np.zeros((0, per, 2), dtype=np.int32)
+    sets = [np.asarray(initial, dtype=bool)[base]]
+    converged = -1
+    for t in range(max_steps):
+        current = sets[-1]
+        new = np.flatnonzero(current & (slot < 0))
+        if new.size:
+            n_lo, n_hi, valid, _ = split_step(part.lower[new], part.upper[new], fine.phi_min[new], fine.phi_max[new],
+                                              pieces)  # fmt: skip
+            valid &= ~fine.unknown()[new]
+            n_lo, n_hi = n_lo - margin, n_hi + margin
+            usable[new[valid]] = True
+            good = np.repeat(valid, per)
+            exits = ((n_lo < dom_lo) | (n_hi > dom_hi)).any(axis=1) & good
+            leaves[new] = np.bincount(np.repeat(np.arange(new.size), per), weights=exits, minlength=new.size) > 0
+            keep = good
+            if grid_exit == "fail":  # as `touched_cells`: a piece wholly past the grid touches nothing
+                keep = keep & ((n_hi >= dom_lo) & (n_lo <= dom_hi)).all(axis=1)
+            lo, hi = grid.index_ranges(np.where(keep[:, None], n_lo, 0.0), np.where(keep[:, None], n_hi, 0.0))
+            hi[~keep] = lo[~keep] - 1  # an empty range
+            slot[new] = r_lo.shape[0] + np.arange(new.size)
+            r_lo = np.concatenate([r_lo, lo.reshape(-1, per, 2).astype(np.int32)])
+            r_hi = np.concatenate([r_hi, hi.reshape(-1, per, 2).astype(np.int32)])
+        if (current & ~usable).any():
+            nxt = np.ones(n, dtype=bool)
+        else:
+            rows = slot[current]
+            nxt = _mark(grid.shape, r_lo[rows].reshape(-1, 2), r_hi[rows].reshape(-1, 2))
+        sets.append(nxt)
+        if np.array_equal(nxt, current):
+            converged = t
+            break
+    reach = np.stack(sets)
+    n_base = table.partition.n_cells
+    return p2.P2Result(
+        np.stack([_any_per_cell(base, r, n_base) for r in reach]), converged, np.asarray((reach & leaves).any(axis=1)),
+        np.asarray((reach & ~usable).any(axis=1)),
+    )  # fmt: skip
+
+
+def _mark(shape: tuple[int, int], lo: IntArray, hi: IntArray) -> BoolArray:
+    """(n_p · n_θ,) the cells inside any of the inclusive index ranges ``[lo, hi]`` ((K, 2) each; empty where
+    ``hi < lo``): +1/−1 at the ranges' corners of a difference array, summed along both axes."""
+    n_p, n_t = shape
+    w = n_t + 1
+    size = (n_p + 1) * w
+    keep = (hi >= lo).all(axis=1)
+    lo, hi = lo[keep].astype(np.int64), hi[keep].astype(np.int64) + 1
+
+    def at(a: IntArray, b: IntArray) -> IntArray:
+        return np.bincount(a * w + b, minlength=size)
+
+    d = at(lo[:, 0], lo[:, 1]) - at(hi[:, 0], lo[:, 1]) - at(lo[:, 0], hi[:, 1]) + at(hi[:, 0], hi[:, 1])
+    return np.asarray(np.cumsum(np.cumsum(d.reshape(n_p + 1, w), axis=0), axis=1)[:n_p, :n_t] > 0).ravel()
+
+
 def refine_edges(
     table: ControlTable,
     bounds_fn: BoundsFn,
     initial: BoolArray,
     *,
     graph_level: int | None = 0,
+    sets_level: int | None = None,
     **kwargs,
 ) -> Outcome:
     """`refine_cells` on the graph whose nodes are the sub-cells of level ``graph_level`` (`subdivide`: each
@@ -504,15 +583,50 @@ def refine_edges(
     a finer graph the sets carry the sub-cells actually reached, which the base grid's cells cannot say. The
     initial sub-cells are those of the initial cells. ``graph_level = 0`` is `refine_cells` itself; None takes
     the finest level up to `AUTO_GRAPH_LEVEL` whose edges fit (`MAX_EDGES`), which `Outcome.graph_level` says.
+
+    With ``sets_level`` finer than the graph, P2's sets are also propagated on that level's sub-cells (with the
+    table's bounds: `sub_cell_sets`, no graph, no network call) and each set is the intersection of both
+    (`both_sets`); P1 stays the graph's.
     """
     levels = [graph_level] if graph_level is not None else list(range(AUTO_GRAPH_LEVEL, -1, -1))
     for level in levels:
         try:
-            return _on_level(table, bounds_fn, initial, level, **kwargs)
+            out = _on_level(table, bounds_fn, initial, level, **kwargs)
         except TooManyEdges:
             if level == levels[-1]:
                 raise
+            continue
+        if sets_level is None or sets_level <= out.graph_level:
+            return out
+        steps, max_steps = kwargs.get("steps", 1), kwargs.get("max_steps", 50)
+        finer = sub_cell_sets(
+            table, initial, sets_level, max_steps=steps * -(-max_steps // steps), pieces=kwargs.get("pieces", (1, 1)),
+            grid_exit=kwargs.get("grid_exit", "clamp"), margin=kwargs.get("margin", 0.0),
+        )  # fmt: skip
+        return dataclasses.replace(out, p2=both_sets(out.p2, finer, steps), sets_level=sets_level)
     raise AssertionError("unreachable")
+
+
+def both_sets(edges: p2.P2Result, finer: p2.P2Result, steps: int) -> p2.P2Result:
+    """The reachable sets both sequences allow: entry t of ``edges`` (control step ``steps · t``) intersected with
+    ``finer``'s set at that control step (each over-approximates every closed loop's state there, so the
+    intersection does too); a sequence that converged keeps its fixed point afterwards. It converges where both
+    have (the later of the two), and only then; flags: either sequence's."""
+
+    def entry(r: p2.P2Result, t: int) -> int:
+        return min(t, r.reach.shape[0] - 1)
+
+    n = max(edges.reach.shape[0], -(-(finer.reach.shape[0] - 1) // steps) + 1)
+    converged = -1
+    if edges.converged_step >= 0 and finer.converged_step >= 0:
+        converged = max(edges.converged_step, -(-finer.converged_step // steps))
+        n = converged + 2
+    pairs = [(entry(edges, t), entry(finer, steps * t)) for t in range(n)]
+    return p2.P2Result(
+        np.stack([edges.reach[a] & finer.reach[b] for a, b in pairs]), converged,
+        np.array([edges.left_grid[a] | finer.left_grid[b] for a, b in pairs]),
+        np.array([edges.reached_unknown[a] | finer.reached_unknown[b] for a, b in pairs]),
+    )  # fmt: skip
 
 
 def _on_level(table: ControlTable, bounds_fn: BoundsFn, initial: BoolArray, level: int, **kwargs) -> Outcome:

@@ -331,6 +331,9 @@ def _method_block(summary: Mapping) -> str:
         "unrolled": f"unrolled edges of {steps} control steps ({graph}boxes carried between snaps; P2's fixed "
         f"point is over {steps}-step edges)",
     }.get(method, method)
+    if r.get("sets_level") is not None:
+        k = 1 << int(r["sets_level"])
+        how += f"; P2's sets also propagated on {k} × {k} sub-cells per cell and intersected"
     text = f'<p class="note">Reachability method: <b>{html.escape(method)}</b>, {html.escape(how)}.</p>'
     if method == "paper" or "paper_p1_safe_cells" not in r:
         return text
