@@ -665,8 +665,8 @@ def refine_cells(
         max_steps: P2 horizon in control steps (so ⌈max_steps / steps⌉ edges).
         max_level: deepest sub-cell level (2^max_level per side).
         batch: at most this many cells refined per round (in order of priority, each one level deeper).
-        budget: seconds (by ``clock``); a round takes only as many cells as the seconds per box measured so far
-            say fit in what is left (the first round an eighth of ``batch``); None: no limit.
+        budget: seconds (by ``clock``); a round takes only as many cells as the last round's seconds per box say
+            fit in half of what is left (the first round an eighth of ``batch``); None: no limit.
         progress: called with a dict of figures after every batch.
         pieces: (heading, steering) pieces of the last step of every edge, the base edges' included
             (`split_step`): a tighter snap at no network cost; (1, 1) starts from the paper's graph.
@@ -696,7 +696,7 @@ def refine_cells(
     settled = np.zeros(part.n_cells, dtype=bool)
     chains: dict = {}  # cell -> per step k, the (lo, hi) steering bounds of its sub-cells' k-th boxes
     r1, r2 = solve(edges, off, initial, max_steps=max_steps)
-    history, rounds, asked, stopped, spent = [], 0, 0, "settled", 0.0
+    history, rounds, asked, stopped, rate = [], 0, 0, "settled", 0.0
     while True:
         open_ = ~settled & (level < max_level)
         seen = ~open_
@@ -709,13 +709,17 @@ def refine_cells(
         if chosen.size == 0:
             break
         if budget is not None:
-            # as many as the budget left should allow, from the seconds per box measured so far
+            # as many as half the budget left should allow at the last round's seconds per box (boxes found
+            # stored cost nothing, so the average would promise too much), so that rounds shrink towards the end
             left = budget - (clock() - start)
-            cost = np.cumsum(_boxes_per_cell(level[chosen] + 1, steps)) * (spent / max(asked, 1))
-            chosen = chosen[cost <= left] if asked else chosen[: max(1, batch // 8)]
+            cost = np.cumsum(_boxes_per_cell(level[chosen] + 1, steps)) * rate
+            fits = cost <= left / 2
+            fits[0] |= cost[0] <= left
+            chosen = chosen[fits] if asked else chosen[: max(1, batch // 8)]
             if left <= 0 or chosen.size == 0:
                 stopped = "budget"
                 break
+        round_spent, round_asked = 0.0, 0
         n_changed = 0
         for new_level in np.unique(level[chosen] + 1).tolist():
             todo = chosen[level[chosen] == new_level - 1]  # in order of priority
@@ -740,7 +744,8 @@ def refine_cells(
                 margin=margin,
                 pieces=pieces,
             )
-            spent += clock() - began
+            round_spent += clock() - began
+            round_asked += n
             asked += n
             level[todo] = new_level
             settled[todo[unk]] = True  # no usable answer at this level: keep what the cell has
@@ -757,6 +762,8 @@ def refine_cells(
             unknown[cs], may_fail[cs] = False, new_fail
             n_changed += int(changed.sum())
             settled[cs[~changed]] = True  # refining changed nothing: leave it
+        if round_asked:
+            rate = round_spent / round_asked
         todo = chosen
         edges = Edges(_graph(rows, unknown, ex_p, ex_t, grid_exit), may_fail.copy(), level.copy(), steps)
         r1, r2 = solve(edges, off, initial, max_steps=max_steps)
