@@ -87,9 +87,7 @@ def methods_bench(args) -> None:
         grid = Grid(np.linspace(-11.0, 11.0, args.n + 1), np.linspace(-30.0, 30.0, args.n + 1))
         part = Partition.from_grid(grid)
         start = time.perf_counter()
-        with StoredBounds(
-            net, {"bench": "table"}, engine, args.latent_bound, Store(tmp / "table"), workers=args.workers
-        ) as bf:
+        with StoredBounds(net, engine, args.latent_bound, Store(tmp / "table"), workers=args.workers) as bf:
             lo, hi = bf(part.lower, part.upper)
         table_seconds = time.perf_counter() - start
         c = part.n_cells
@@ -112,7 +110,7 @@ def methods_bench(args) -> None:
             boxes = 0
         else:
             store = Store(tmp / name)
-            with StoredBounds(net, {"bench": name}, sub_engine, args.latent_bound, store, workers=args.workers) as bf:
+            with StoredBounds(net, sub_engine, args.latent_bound, store, workers=args.workers) as bf:
                 out = multistep.refine_edges(
                     table, bf, init, steps=steps, max_steps=args.max_steps, max_level=args.max_level,
                     budget=args.budget, batch=args.batch, graph_level=args.graph_level, pieces=tuple(args.pieces),

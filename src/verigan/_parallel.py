@@ -1,8 +1,9 @@
-"""Independent jobs in worker processes (`in_processes`) or on a Ray cluster (`on_ray`): the one way verigan uses
-more than one core, with one contract for both (``fn`` over jobs, results yielded as ``(k, result)``)."""
+"""Independent jobs in worker processes (`in_processes`, `Workers`) or on a Ray cluster (`on_ray`): the one way
+verigan uses more than one core, with one contract for both (``fn`` over jobs, results yielded as ``(k, result)``)."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import os
 import threading
@@ -50,24 +51,58 @@ def one_blas_thread() -> Iterator[None]:
 
 def in_processes(fn: Callable[[Job], Result], jobs: Sequence[Job], workers: int) -> Iterator[tuple[int, Result]]:
     """Yield ``(k, fn(jobs[k]))`` as jobs finish: in order in this process when ``workers == 1`` or there is
-    only one job, else in ``min(workers, len(jobs))`` spawned processes with one BLAS thread each (on a small
-    machine a multi-threaded BLAS mostly waits). ``fn`` and the jobs must be picklable for more than one
-    worker."""
-    workers = min(workers, len(jobs))
-    if workers <= 1:
-        for k, job in enumerate(jobs):
-            yield k, fn(job)
-        return
-    import concurrent.futures as cf
-    import multiprocessing
+    only one job, else in ``min(workers, len(jobs))`` spawned processes (`Workers`, closed after the jobs)."""
+    with Workers(min(workers, len(jobs))) as pool:
+        yield from pool.run(fn, jobs)
 
-    for var in BLAS_THREADS:
-        os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
-    context = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(workers, mp_context=context, initializer=_exit_with_parent) as pool:
-        futures = {pool.submit(fn, job): k for k, job in enumerate(jobs)}
-        for fut in cf.as_completed(futures):
-            yield futures[fut], fut.result()
+
+class Workers:
+    """Where independent jobs run, one contract for all: here (one worker, or one job), in ``workers`` spawned
+    processes with one BLAS thread each (on a small machine a multi-threaded BLAS mostly waits), started on first
+    use and kept until `close` (spawning costs seconds, so a caller with many small batches keeps one), or on the
+    Ray cluster at ``ray_address`` (`on_ray`). ``fn`` and the jobs must be picklable unless they run here."""
+
+    def __init__(self, workers: int = 1, ray_address: str | None = None):
+        self.workers, self.ray_address = workers, ray_address
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+
+    def run(self, fn: Callable[[Job], Result], jobs: Sequence[Job]) -> Iterator[tuple[int, Result]]:
+        """Yield ``(k, fn(jobs[k]))`` as jobs finish; an interrupted caller cancels the jobs not started."""
+        if self.ray_address is None and (self.workers <= 1 or len(jobs) <= 1):
+            for k, job in enumerate(jobs):
+                yield k, fn(job)
+            return
+        if self.ray_address is not None:
+            yield from on_ray(fn, jobs, self.ray_address)  # type: ignore[misc]
+            return
+        if self._pool is None:
+            import multiprocessing
+
+            for var in BLAS_THREADS:
+                os.environ.setdefault(var, "1")  # inherited by the workers, which import numpy after it is set
+            context = multiprocessing.get_context("spawn")
+            self._pool = concurrent.futures.ProcessPoolExecutor(
+                self.workers, mp_context=context, initializer=_exit_with_parent
+            )
+        futures = {self._pool.submit(fn, job): k for k, job in enumerate(jobs)}
+        try:
+            for fut in concurrent.futures.as_completed(futures):
+                yield futures[fut], fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()
+
+    def close(self) -> None:
+        """Stop the worker processes (if any were started)."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> Workers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _exit_with_parent() -> None:

@@ -1,7 +1,7 @@
 """`verigan bounds --workers 2` killed with SIGKILL partway (the whole process group, or the parent alone with
-its workers orphaned), then rerun: the cells on disk are kept and not recomputed, orphaned workers exit by
-themselves without writing, and the result equals an uninterrupted run. A file damaged some other way is one
-line naming it."""
+its workers orphaned), then rerun: the cells in its store are kept and not recomputed, the --out file written
+so far is whole and kept, orphaned workers exit by themselves without writing, and the result equals an
+uninterrupted run. A file damaged some other way is one line naming it."""
 
 from __future__ import annotations
 
@@ -45,6 +45,19 @@ def _stored(out: Path) -> int:
             return int(np.isfinite(d["phi_min"]).sum())
     except FileNotFoundError:
         return 0
+
+
+def _store(out: Path) -> Path:
+    return out.with_name(f"{out.stem}_store")
+
+
+def _in_store(out: Path) -> int:
+    """Cells finished in the store beside ``out`` (its chunks are written atomically, never half-written)."""
+    return sum(int(np.load(p)["phi_min"].size) for p in _store(out).rglob("chunk-*.npz"))
+
+
+def _files(folder: Path) -> list:
+    return sorted((str(p), p.read_bytes()) for p in folder.rglob("*") if p.is_file())
 
 
 def _group(pgid: int) -> set[int]:
@@ -92,12 +105,16 @@ def problem(tmp_path_factory):
 def _kill_partway(net: Path, out: Path, whole_group: bool) -> tuple[int, int]:
     """Start `verigan bounds` in its own session, SIGKILL it once ``out`` holds some but not all cells.
 
-    Returns ``(n_p, cells stored)``. A machine fast enough to finish before the first save gets a bigger grid;
-    if even the biggest finishes first the test fails (a kill that came too late proves nothing).
+    Returns ``(n_p, cells in out, cells in the store)``. A machine fast enough to finish before the first save
+    gets a bigger grid; if even the biggest finishes first the test fails (a kill that came too late proves
+    nothing).
     """
+    import shutil
+
     for n_p in (16, 32, 64):
         n_cells = n_p * N_THETA
         out.unlink(missing_ok=True)
+        shutil.rmtree(_store(out), ignore_errors=True)
         proc = subprocess.Popen(
             _cmd(net, out, n_p), start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
@@ -120,26 +137,27 @@ def _kill_partway(net: Path, out: Path, whole_group: bool) -> tuple[int, int]:
             assert proc.returncode == -signal.SIGKILL
             if not whole_group:
                 # orphaned workers: they must exit by themselves, and write nothing meanwhile
-                before = (out.read_bytes(), sorted(p.name for p in out.parent.iterdir()))
+                before = _files(out.parent)
                 left = _wait_until_gone(pgid)
                 assert not left, f"orphaned workers {sorted(left)} still running 60 s after their parent died"
-                assert (out.read_bytes(), sorted(p.name for p in out.parent.iterdir())) == before
+                assert _files(out.parent) == before
         finally:
             if _group(pgid):
                 os.killpg(pgid, signal.SIGKILL)
         assert not _wait_until_gone(pgid)
-        stored = _stored(out)
-        if stored < n_cells:
-            return n_p, stored
+        stored, in_store = _stored(out), _in_store(out)
+        if in_store < n_cells:
+            assert stored <= in_store  # --out is written from finished chunks
+            return n_p, stored, in_store
     pytest.fail("every run finished before it could be killed: make the grid bigger")
 
 
 @pytest.mark.parametrize("whole_group", [True, False], ids=["group", "parent-only"])
 def test_sigkill_then_resume_keeps_stored_cells_and_equals_an_uninterrupted_run(tmp_path, problem, whole_group):
-    """A hard kill loses at most the cells not yet saved: the rerun computes exactly the missing ones."""
+    """A hard kill loses at most the chunks not yet stored: the rerun computes exactly the missing ones."""
     net, reference = problem
     out = tmp_path / "b.npz"
-    n_p, stored = _kill_partway(net, out, whole_group)
+    n_p, stored, in_store = _kill_partway(net, out, whole_group)
     n_cells = n_p * N_THETA
     assert 0 < stored < n_cells
     load_bounds(out)  # a whole, valid bounds file after the kill
@@ -149,8 +167,8 @@ def test_sigkill_then_resume_keeps_stored_cells_and_equals_an_uninterrupted_run(
     assert resumed.returncode == 0, resumed.stderr
     assert "Traceback" not in resumed.stderr
     # timing-independent evidence: the rerun read the stored cells and computed only the others
-    assert f"{n_cells - stored} cells to compute ({stored} already in {out})" in resumed.stderr
-    assert f"computed {n_cells - stored} cells in" in resumed.stderr
+    assert f"{n_cells - in_store} cells to compute ({in_store} already in {_store(out)})" in resumed.stderr
+    assert f"computed {n_cells - in_store} cells in" in resumed.stderr
     after = _arrays(out)
     whole = reference(n_p)
     for key in KEYS:

@@ -43,3 +43,25 @@ def test_every_network_option_takes_embedded_names(tmp_path, capsys):
     assert main([*args, "--image-scale", "0.5", "--image-shift", "0.5", "--out", str(composed)]) == 0
     capsys.readouterr()
     one_line_error(capsys, ["net", "info", "embedded:nosuch"], "embedded:nosuch: no such embedded network")
+
+
+def test_reach_from_a_network_finds_every_cell_that_bounds_stored(tmp_path, rng, capsys):
+    """`verigan bounds` and `verigan reach --network` compute the table by one stage over one store: with the
+    same --store, reach finds every cell and gives the same table, bit for bit."""
+    from tests._cli import bounds_args
+    from tests._nets import random_network
+    from verigan.networks import save_nnet
+
+    net, store = tmp_path / "full.nnet", tmp_path / "store"
+    save_nnet(random_network(rng, [4, 10, 10, 2]), net)
+    same = ["--max-splits", "40", "--workers", "1", "--store", str(store)]
+    bounds, reach = tmp_path / "b.npz", tmp_path / "r.npz"
+    assert main(bounds_args(net, bounds, (4, 3), *same, "--chunk", "5")) == 0
+    capsys.readouterr()
+    box = ["--grid", "4", "3", "--p-range", "-2", "2", "--theta-range", "-3", "3", "--init-p", "-1", "1"]
+    argv = ["reach", "--network", str(net), *box, *same, "--method", "paper", "--no-figures", "--out", str(reach)]
+    assert main(argv) == 0
+    assert "12 cells: 12 stored" in capsys.readouterr().err
+    with np.load(bounds) as a, np.load(reach) as b:
+        for key in ("phi_min", "phi_max"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)

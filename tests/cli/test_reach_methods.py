@@ -82,13 +82,16 @@ def test_an_interrupted_run_resumes_from_its_store_with_identical_results(tmp_pa
     monkeypatch.setattr(box_bounds, "_job", dies_after_some)
     assert main(_args(path, out, "--method", "subcell", "--max-level", "1")) not in (0, 2)  # interrupted
     assert not out.exists()
-    stored = len(list((tmp_path / "again_store").iterdir()))
-    assert stored == 3  # the finished chunks are kept
+
+    def stored():
+        return len(list((tmp_path / "again_store").rglob("chunk-*.npz")))
+
+    assert stored() == 3  # the finished chunks are kept
     counted = []
     monkeypatch.setattr(box_bounds, "_job", lambda job: counted.append(1) or real(job))
     assert main(_args(path, out, "--method", "subcell", "--max-level", "1")) == 0
     a, b = np.load(full), np.load(out)
-    assert len(counted) == len(list((tmp_path / "again_store").iterdir())) - 3
+    assert len(counted) == stored() - 3
     for key in a.files:
         if key not in ("refine_seconds", "budget", "network_file"):
             assert np.array_equal(a[key], b[key]), key

@@ -234,7 +234,7 @@ def test_a_foreign_or_corrupt_chunk_is_named(tmp_path):
     summary = run(problem, tmp_path / "out")
     store = Store(tmp_path / "out" / "store")
     store.put(summary["bounds"]["store_key"], 1, {"phi_min": np.zeros(3)})
-    with pytest.raises(StoreError, match="chunk-00001.npz: not a chunk of this grid"):
+    with pytest.raises(StoreError, match="chunk-00001.npz: not a chunk of control bounds"):
         run(problem, tmp_path / "out")
     chunk = dict(np.load(store.folder(summary["bounds"]["store_key"]) / "chunk-00000.npz"))
     chunk["phi_min"] = chunk["phi_max"] + 1.0  # readable, the right shape, but no interval

@@ -21,9 +21,11 @@ from verigan.cli._options import (
     workers_option,
 )
 from verigan.optimize.search import Search
-from verigan.pipeline.bounds_stage import fill_bounds_file
+from verigan.pipeline.bounds_stage import compute_bounds, file_key, refuse_other_settings
+from verigan.pipeline.box_bounds import StoredBounds
 from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import MAX_GRID, PAPER_COEFFS, embedded_problem
+from verigan.pipeline.store import Store
 
 
 def parse_cells(spec: str | None, n_p: int, n_theta: int) -> tuple[slice, slice]:
@@ -109,8 +111,7 @@ TAXI = embedded_problem()
     "--chunk",
     type=click.IntRange(min=1),
     default=None,
-    help="Cells per independent search, the same for any --workers [default: an eighth of the selected cells, "
-    "at most 256].",
+    help="Cells per independent search and stored chunk (results never depend on it) [default: 64].",
 )
 @click.option(
     "--ray",
@@ -121,6 +122,13 @@ TAXI = embedded_problem()
     "`ray start --head` started), HOST:PORT or ray://HOST:10001. Needs pip install 'verigan[ray]'.",
 )
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="bounds.npz")
+@click.option(
+    "--store",
+    "store_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Folder of finished chunks (resumable) [default: <out stem>_store beside --out].",
+)
 def cli(
     network,
     generator,
@@ -140,11 +148,13 @@ def cli(
     chunk,
     ray_address,
     out,
+    store_dir,
 ):
     """Certified per-cell control bounds [φ_min, φ_max] over a (p, θ) grid × latent box.
 
-    Input order (z1, z2, p, θ). Finished cells are written to --out as they complete (NaN = not yet
-    computed); rerunning with the same settings skips them. The published network, as the paper read it:
+    Input order (z1, z2, p, θ). Finished chunks are stored in --store and the cells written to --out as they
+    complete (NaN = not yet computed); rerunning with the same settings skips them. The published network, as
+    the paper read it:
 
     \b
       verigan bounds --network ../shared/models/published/full_mlp_supervised.nnet
@@ -167,56 +177,23 @@ def cli(
         "verigan bounds", {"network": network, "generator": generator, "controller": controller}, nnet_normalization,
         input_scale, p_range=p_range, theta_range=theta_range, search=search, image_scale=image_scale,
         image_shift=image_shift, coeffs=tuple(coeffs), latent_bound=latent_bound, grid=tuple(grid),
+        settings=None if chunk is None else {"chunk_size": chunk},
     )  # fmt: skip
     for path in (network, generator, controller):
         if path is not None:
             flux_note(path, nnet_normalization)
     nets = load_networks(problem, one_output_is_phi=True)
-    sources = {}
-    for name, source in nets.sources.items():
-        sources.update({name: source["file"], f"{name}_sha256": source["sha256"]})
-    n_p, n_t = grid
-    settings = {
-        **sources,
-        "nnet_normalization": nnet_normalization,
-        "input_scale": list(input_scale) if input_scale else None,
-        "coeffs": list(coeffs) if nets.outputs == 2 else None,
-        "image_scale": image_scale if generator else None,
-        "image_shift": image_shift if generator else None,
-        "latent_bound": latent_bound,
-        "grid": [n_p, n_t],
-        "p_range": list(p_range),
-        "theta_range": list(theta_range),
-        **search.key_fields(),
-    }
-
-    selection = parse_cells(cells, n_p, n_t)
-    counts = [0]
-    start = time.monotonic()
-    with progress_bar() as bar:
-        task = bar.add_task("cells", total=None)
-
-        def on_start(todo, skipped):
-            click.echo(
-                f"verigan bounds: {todo} cells to compute ({skipped} already in {out}), "
-                f"tol {search.tol:g}, max {search.max_splits} splits per bound",
-                err=True,
-            )
-            counts[0] = todo
-            bar.update(task, total=todo)
-
-        state = fill_bounds_file(
-            out, problem, nets.control, selection=selection, settings=settings, chunk=chunk,
-            workers=workers, ray_address=ray_address, on_start=on_start, progress=lambda n: bar.advance(task, n),
-        )  # fmt: skip
-    if counts[0]:
-        elapsed = time.monotonic() - start
-        click.echo(f"computed {counts[0]} cells in {elapsed:.1f} s ({counts[0] / elapsed:.2f} cells/s)", err=True)
-    wanted = np.zeros((n_p, n_t), dtype=bool)
+    selection = parse_cells(cells, *grid)
+    store = Store(store_dir or out.with_name(f"{out.stem}_store"))
+    with StoredBounds.of(problem, nets.control, store, workers=workers, ray_address=ray_address) as boxes:
+        refuse_other_settings(out, file_key(problem, boxes))
+        result = _compute(problem, boxes, selection, out, store)
+    wanted = np.zeros(grid, dtype=bool)
     wanted[selection] = True
-    done = wanted & np.isfinite(state["phi_min"])
-    conv = state["converged"][done]
-    gaps = np.concatenate([state["gap_min"][done], state["gap_max"][done]])
+    t = result.table
+    done = wanted & np.isfinite(t.phi_min.reshape(grid))
+    conv = t.converged.reshape(grid)[done]
+    gaps = np.concatenate([t.gap_min.reshape(grid)[done], t.gap_max.reshape(grid)[done]])
     click.echo(
         f"wrote {out}: {int(done.sum())} cells, both bounds converged in {conv.mean():.1%}"
         if done.any()
@@ -224,3 +201,27 @@ def cli(
     )
     if done.any():
         click.echo(f"gap (deg): median {np.median(gaps):.2e}, max {gaps.max():.3g}")
+
+
+def _compute(problem, boxes, selection, out: Path, store: Store):
+    """`bounds_stage.compute_bounds` with a progress bar and the lines saying what was found and computed."""
+    search, start = problem.settings.search, time.monotonic()
+    counts: list[int] = []
+    with progress_bar() as bar:
+        task = bar.add_task("cells", total=None)
+
+        def progress(stage, done, total):
+            if not counts:
+                click.echo(
+                    f"verigan bounds: {total - done} cells to compute ({done} already in {store.root}), "
+                    f"tol {search.tol:g}, max {search.max_splits} splits per bound",
+                    err=True,
+                )
+                counts.append(total - done)
+            bar.update(task, completed=done - (total - counts[0]), total=counts[0])
+
+        result = compute_bounds(problem, boxes, selection=selection, out=out, progress=progress)
+    if counts and counts[0]:
+        elapsed = time.monotonic() - start
+        click.echo(f"computed {counts[0]} cells in {elapsed:.1f} s ({counts[0] / elapsed:.2f} cells/s)", err=True)
+    return result

@@ -36,9 +36,11 @@ from verigan.cli._options import (
     write_npz,
 )
 from verigan.optimize.search import Search
+from verigan.pipeline.box_bounds import StoredBounds
 from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import MAX_GRAPH_LEVEL, MAX_PIECES, PAPER_COEFFS, Problem, ReachSettings, embedded_problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability
+from verigan.pipeline.store import Store
 
 METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 
@@ -276,9 +278,9 @@ def cli(
     if network_path is not None and (refine or method != "paper" or bounds_path is None):
         flux_note(network_path, nnet_normalization)
         net = load_networks(problem, one_output_is_phi=True).control
-    store = store_dir or out.with_name(f"{out.stem}_store")
+    store = Store(store_dir or out.with_name(f"{out.stem}_store"))
     stored = net is not None and (method != "paper" or bounds_path is None)
-    with _stored_bounds(problem, net, store, workers) if stored else contextlib.nullcontext() as bounds_fn:
+    with StoredBounds.of(problem, net, store, workers=workers) if stored else contextlib.nullcontext() as bounds_fn:
         _reach(problem, bounds_path, bounds_fn, net, out, budget, refine, max_cells, figures)
 
 
@@ -293,7 +295,7 @@ def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, ref
         bounds = load_bounds(bounds_path)
         grid, table = bounds.grid, bounds.table
     else:
-        grid, table = _table_from_network(bounds_fn, Grid(*problem.edges()))
+        grid, table = Grid(*problem.edges()), _network_table(problem, bounds_fn)
     (p_lo, t_lo), (p_hi, t_hi) = grid.domain
     (ip0, it0), (ip1, it1) = problem.initial_lower, problem.initial_upper
     if ip1 < p_lo or ip0 > p_hi or it1 < t_lo or it0 > t_hi:
@@ -356,42 +358,24 @@ def _reach(problem: Problem, bounds_path, bounds_fn, net, out: Path, budget, ref
         _figures(out, results)
 
 
-def _stored_bounds(problem: Problem, net, store_dir: Path, workers: int):
-    """The control network's steering bounds over state boxes, stored under ``store_dir`` as they finish."""
-    from verigan.pipeline.box_bounds import StoredBounds
-    from verigan.pipeline.store import Store
-
-    source = problem.network
-    assert source is not None, "only called with --network"
-    identity = {
-        "network_sha256": network_sha256(source.file),
-        "nnet_normalization": source.nnet_normalization,
-        "input_scale": list(source.input_scale) if source.input_scale else None,
-        "coeffs": list(problem.coeffs) if net.n_outputs == 1 else None,
-    }
-    search, latent_bound = problem.settings.search, problem.latent_bound
-    return StoredBounds(net, identity, search, latent_bound, Store(store_dir), workers=workers)
-
-
-def _table_from_network(bounds_fn, grid):
-    """The per-cell control table of the grid, from the network (stored; a rerun finds finished chunks)."""
+def _network_table(problem: Problem, boxes):
+    """The grid's control table from the network: `bounds_stage.compute_bounds`, the stage of ``verigan run``
+    (stored; a rerun finds finished chunks)."""
     from verigan.cli._options import progress_bar
-    from verigan.reach.cells import ControlTable, Partition
+    from verigan.pipeline.bounds_stage import compute_bounds
 
-    part, start = Partition.from_grid(grid), time.perf_counter()
+    start = time.perf_counter()
     with progress_bar() as bar:
-        task = bar.add_task("bounds", total=part.n_cells)
-        bounds_fn.progress = lambda k: bar.advance(task, k)
-        phi_min, phi_max = bounds_fn(part.lower, part.upper)
-    bounds_fn.progress = None
+        task = bar.add_task("bounds", total=None)
+        result = compute_bounds(
+            problem, boxes, progress=lambda _, done, total: bar.update(task, completed=done, total=total)
+        )
     click.echo(
-        f"bounds      {part.n_cells} cells: {bounds_fn.found} stored, computed the rest in "
+        f"bounds      {result.table.partition.n_cells} cells: {result.found} stored, computed the rest in "
         f"{time.perf_counter() - start:.1f} s",
         err=True,
     )
-    n = part.n_cells
-    table = ControlTable(part, phi_min, phi_max, np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, dtype=bool))
-    return grid, table
+    return result.table
 
 
 def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:

@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 from verigan._errors import InputError
-from verigan.pipeline.bounds_stage import compute_bounds, save_bounds
+from verigan.pipeline.bounds_stage import compute_bounds
+from verigan.pipeline.box_bounds import StoredBounds
 from verigan.pipeline.networks import load_networks
 from verigan.pipeline.problem import Problem
 from verigan.pipeline.reach_stage import reachability, refined_reachability, save_reach
@@ -54,24 +55,20 @@ def run(
     nets = load_networks(problem)
     timings["load"] = time.perf_counter() - start
 
-    start = time.perf_counter()
-    bounds = compute_bounds(problem, nets.control, store, workers=workers, ray_address=ray_address, progress=progress)
-    timings["bounds"] = time.perf_counter() - start
-    table = bounds.table
-    grid = table.partition.grid
-    bounds_path = out / "bounds.npz"
-    save_bounds(bounds_path, problem, bounds)
+    with StoredBounds.of(problem, nets.control, store, workers=workers, ray_address=ray_address) as boxes:
+        start = time.perf_counter()
+        bounds_path = out / "bounds.npz"
+        bounds = compute_bounds(problem, boxes, out=bounds_path, progress=progress)
+        timings["bounds"] = time.perf_counter() - start
+        table = bounds.table
+        grid = table.partition.grid
 
-    start = time.perf_counter()
-    s = problem.settings
-    reach = reachability(problem, table)
-    reach_path = out / "reach.npz"
-    save_reach(reach_path, problem, reach)
-    if problem.reach.method != "paper":
-        from verigan.pipeline.box_bounds import StoredBounds
-
-        identity = {"bounds_key": bounds.key}
-        with StoredBounds(nets.control, identity, s.search, problem.latent_bound, store, workers=workers) as boxes:
+        start = time.perf_counter()
+        s = problem.settings
+        reach = reachability(problem, table)
+        reach_path = out / "reach.npz"
+        save_reach(reach_path, problem, reach)
+        if problem.reach.method != "paper":
             reach = refined_reachability(
                 problem, table, reach, boxes, progress=lambda d: progress("refine", d["round"], d["round"] + 1)
             )
