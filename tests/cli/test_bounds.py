@@ -61,6 +61,11 @@ def test_rerun_resumes_and_other_settings_are_refused(tmp_path, rng, capsys):
     with np.load(out) as d:
         np.testing.assert_array_equal(d["phi_max"][:2], first[:2])
         assert np.isfinite(d["phi_max"]).all()
+    whole = tmp_path / "whole.npz"  # one run, other chunks, its own store: the same bits
+    assert _run(path, whole, "--chunk", "5") == 0
+    with np.load(out) as a, np.load(whole) as b:
+        for key in ("phi_min", "phi_max", "gap_min", "gap_max", "converged", "n_splits_min", "n_splits_max"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert _run(path, out, "--tol", "0.01") == 2
     assert "different settings" in capsys.readouterr().err
 
