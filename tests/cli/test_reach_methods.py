@@ -32,7 +32,10 @@ def _args(net_path, out, *extra):
 def test_unrolled_from_a_network_writes_the_contract_and_matches_the_core(tmp_path, small_net, capsys):
     path, net = small_net
     out = tmp_path / "reach.npz"
-    assert main(_args(path, out, "--method", "unrolled", "--steps-per-edge", "2", "--max-level", "1")) == 0
+    assert (
+        main(_args(path, out, "--method", "unrolled", "--steps-per-edge", "2", "--max-level", "1", "--budget", "inf"))
+        == 0
+    )
     text = capsys.readouterr().out
     assert "P2 fixed point over 2-step edges" in text or "P2 over 2-step edges" in text
     r = np.load(out)

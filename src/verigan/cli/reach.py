@@ -14,7 +14,6 @@ import contextlib
 import dataclasses
 import hashlib
 import json
-import math
 import time
 from pathlib import Path
 
@@ -55,6 +54,10 @@ METHODS = ("paper", "subcell", "unrolled")  # as verigan.reach.multistep.METHODS
 
 TAXI = embedded_problem()
 """The paper's taxi problem: the defaults of the options that describe one."""
+
+BUDGET = 600.0
+"""Default seconds of refinement: a 128 × 128 table's refinement never settles in a working day, and most of
+what it wins comes in its first rounds (bench/README.md, session 12)."""
 
 
 @click.command()
@@ -140,8 +143,11 @@ TAXI = embedded_problem()
 @click.option(
     "--budget",
     type=click.FloatRange(min=0.0),
-    default=None,
-    help="subcell/unrolled: seconds of refinement after which no new batch of cells starts (default: none).",
+    default=BUDGET,
+    show_default=True,
+    help="subcell/unrolled: seconds of refinement after which no new batch of cells starts; what a budget buys "
+    "depends on the machine's speed (inf: until nothing is left to refine, the same on every machine, which on "
+    "a 128 × 128 table can take days).",
 )
 @click.option(
     "--max-level",
@@ -279,7 +285,7 @@ def cli(
         raise InputError(f"--network needs --latent-bound > 0, got {latent_bound}")
     sub = {k: v for k, v in {"tol": sub_tol, "max_splits": sub_max_splits}.items() if v is not None}
     reach = ReachSettings(
-        method, steps_per_edge, math.inf if budget is None else budget, max_level, graph_level=graph_level,
+        method, steps_per_edge, budget, max_level, graph_level=graph_level,
         pieces=tuple(pieces), batch=batch, margin=margin, sets_level=sets_level,
         search=search.replace(**sub) if sub and method != "paper" else None,  # --sub-* only for refinement
     )  # fmt: skip
@@ -438,7 +444,7 @@ def _multistep(problem: Problem, table, paper, bounds_fn, budget) -> dict:
         "table": {"tol": table_search.tol, "max_splits": table_search.max_splits},
         "sub": {"latent_bound": bounds_fn.latent_bound, **dataclasses.asdict(bounds_fn.search)},
     }
-    budget = np.float64(np.nan if budget is None else budget)
+    budget = np.float64(budget)
     return {
         **results,
         "budget": budget,
