@@ -272,9 +272,10 @@ def embedded_problem(settings: Settings | None = None) -> Problem:
     )
 
 
-EMBEDDED_REACH = ReachSettings(method="subcell", budget=0.0)
-"""``make run``'s reachability: the sub-cell graph with steps in pieces, no network call beyond the table (a few
-seconds on its 64 × 64 grid; the paper's graph is ``--method paper``)."""
+EMBEDDED_REACH = ReachSettings(method="subcell", budget=0.0, sets_level=4)
+"""``make run``'s reachability: the sub-cell graph with steps in pieces and P2's sets also on 16 × 16 sub-cells
+per cell, no network call beyond the table (seconds on its 64 × 64 grid: bench/README.md; no time budget, so the
+run is the same on every machine; the paper's graph is ``--method paper``)."""
 
 _TOP = {
     "name",
