@@ -2,22 +2,13 @@
 
 ``paper`` follows Table I of Katz et al. (DASC 2021): 10,000 examples, batch 256, learning rate 7e-4,
 750 epochs of the full-width conditional DCGAN; meant for a GPU. ``cpu`` is what made the shipped
-weights on a shared 2-core CPU (about 15 minutes for all four stages on an idle machine, see below). ``smoke`` runs the
+weights on a shared 2-core CPU (time per stage: bench/README.md). ``smoke`` runs the
 whole chain in seconds with tiny widths, for tests and quick checks.
 
-The ``cpu`` trade-off, measured (sampled recall at r_max = 1 of the DCGAN teacher on held-out renders):
-
-* the paper's recipe alone, scaled to 128 generator channels: recall 0.2 to 0.36 after 4 to 10 epochs
-  (one to three minutes), and falling as the discriminator wins by texture before G follows the state;
-* a warm start of G by L1 (``pretrain_epochs``; 2 to 5 s an epoch): 0.63, 0.86, 0.88 after 5, 10 and 15
-  epochs on the uncalibrated renderer, 1.0 (median distance 0.35) after 8 epochs on the calibrated one;
-* the adversarial epochs after it, at G's learning rate 1e-4, undo that (0.88 to 0.30 in 5 epochs); at
-  2e-5 with D at 7e-4 they keep it (0.995 after 10 epochs) while D becomes the trained discriminator that
-  distillation needs. The price: G uses z little (near-identical rows in the sample grids).
-* but even at 2e-5 they shift G's conditioning near the centreline: the controller read its images 3-6° off
-  in θ there, and closed loops on generated images settled about 1.1 m from those on renders. So ``cpu`` now
-  freezes G in the adversarial epochs (``lr = 0``: only D learns, which is what distillation needs) after 40
-  L1 epochs: the gap fell to at most 0.93 m (`bench/shipped_networks.py`, `bench/README.md`, session 9).
+Why ``cpu`` is what it is: a warm start of G by L1 (``pretrain_epochs``), then adversarial epochs with G frozen
+(``lr = 0``: only D learns, which is what distillation needs), because the paper's recipe alone lost to the
+discriminator on a CPU budget and G's adversarial updates shifted its images near the centreline (the figures:
+bench/README.md, "The training profile ``cpu``").
 """
 
 from __future__ import annotations
@@ -112,7 +103,7 @@ PROFILES: dict[str, Profile] = {
         gan=GanConfig(epochs=750, batch_size=256, lr=7e-4, g_channels=512, d_width=64),
         distill=DistillConfig(steps=60000, cache_size=1_000_000, adversarial_epochs=750),
     ),
-    # Shared 2-core CPU: the discriminator is most of a GAN step's cost (d_width 8: ~10 s an epoch of 10,000).
+    # Shared 2-core CPU: the discriminator is most of a GAN step's cost (a narrow one: d_width 8).
     "cpu": Profile(
         "cpu",
         controller=ControllerConfig(epochs=300, batch_size=128, lr=1e-3),

@@ -132,8 +132,8 @@ def _init_worker(stop) -> None:
 
 def _warm(_) -> None:
     """Load the compiled kernel (numba's cache) in a new process. numba specialises the kernel on the network's
-    depth, so in a fresh checkout the first instance of each depth still compiles it (seen: 29-113 s on ACAS Xu,
-    loaded machine); the cache then serves every later run."""
+    depth, so in a fresh checkout the first instance of each depth still compiles it (tens of seconds:
+    bench/README.md); the cache then serves every later run."""
     rng = np.random.default_rng(0)
     net = Network((rng.normal(size=(4, 2)), rng.normal(size=(1, 4))), (np.zeros(4), np.zeros(1)))
     case = Case(np.zeros(2), np.ones(2), (_never(1),))
