@@ -721,8 +721,10 @@ def refine_cells(
                 break
         round_spent, round_asked = 0.0, 0
         n_changed = 0
-        for new_level in np.unique(level[chosen] + 1).tolist():
-            todo = chosen[level[chosen] == new_level - 1]  # in order of priority
+        # each chosen cell goes one level deeper (grouped before any is refined: a cell refined to level L in this
+        # round must not be taken again, to L + 1, by the next group)
+        groups = [(int(new), chosen[level[chosen] == new - 1]) for new in np.unique(level[chosen] + 1)]
+        for new_level, todo in groups:  # each in order of priority
             parents = None
             if new_level > 0:
                 parents = {
