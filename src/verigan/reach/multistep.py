@@ -246,6 +246,21 @@ def table_hull(grid: Grid, phi_min: Array, phi_max: Array, lower: Array, upper: 
     return out_lo, out_hi
 
 
+def touched_ranges(
+    grid: Grid, lower: Array, upper: Array, *, grid_exit: str = "clamp"
+) -> tuple[IntArray, IntArray, BoolArray]:
+    """The inclusive index ranges (K, 2) of the grid cells each finite box touches (closed overlaps, clamped as
+    the paper; with ``grid_exit="fail"`` a box wholly past the grid touches nothing: an empty range, hi < lo),
+    and where each box reaches past the grid's outer edges ((K, 2), per dimension)."""
+    dom_lo, dom_hi = grid.domain
+    exits = np.asarray((lower < dom_lo) | (upper > dom_hi))
+    r_lo, r_hi = grid.index_ranges(lower, upper)
+    if grid_exit == "fail":  # plain closed overlap: a box wholly past the grid touches nothing in that dimension
+        gone = ~((upper >= dom_lo) & (lower <= dom_hi)).all(axis=1)
+        r_hi[gone] = r_lo[gone] - 1
+    return r_lo, r_hi, exits
+
+
 def touched_cells(
     grid: Grid, lower: Array, upper: Array, owner: IntArray, n_cells: int, *, grid_exit: str = "clamp"
 ) -> tuple[sp.csr_array, BoolArray, BoolArray]:
@@ -258,17 +273,11 @@ def touched_cells(
         touched: (n_cells, n_p·n_θ) boolean CSR; exits_p, exits_theta: (n_cells,) some box of the owner reaches
         past the grid's outer edges.
     """
-    dom_lo, dom_hi = grid.domain
-    exits = (lower < dom_lo) | (upper > dom_hi)
-    keep = np.ones(lower.shape[0], dtype=bool)
-    if grid_exit == "fail":  # plain closed overlap: a box wholly past the grid touches nothing in that dimension
-        keep = np.asarray(((upper >= dom_lo) & (lower <= dom_hi)).all(axis=1))
-    r_lo, r_hi = grid.index_ranges(lower[keep], upper[keep])
-    src = owner[keep]
+    r_lo, r_hi, exits = touched_ranges(grid, lower, upper, grid_exit=grid_exit)
     n_p = np.maximum(r_hi[:, 0] - r_lo[:, 0] + 1, 0)
     n_t = np.maximum(r_hi[:, 1] - r_lo[:, 1] + 1, 0)
     counts = n_p * n_t
-    rows = np.repeat(src, counts)
+    rows = np.repeat(owner, counts)
     offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
     n_t_rep = np.repeat(n_t, counts)
     ip = np.repeat(r_lo[:, 0], counts) + offset // n_t_rep
@@ -506,7 +515,6 @@ def sub_cell_sets(
     fine, base = subdivide(table, level)
     part = fine.partition
     grid, n, per = part.grid, part.n_cells, pieces[0] * pieces[1]
-    dom_lo, dom_hi = grid.domain
     slot = np.full(n, -1, dtype=np.int64)  # row of each sub-cell's successor ranges, once computed
     usable = np.zeros(n, dtype=bool)
     leaves = np.zeros(n, dtype=bool)
@@ -518,19 +526,15 @@ def sub_cell_sets(
         current = sets[-1]
         new = np.flatnonzero(current & (slot < 0))
         if new.size:
-            n_lo, n_hi, valid, _ = split_step(part.lower[new], part.upper[new], fine.phi_min[new], fine.phi_max[new],
-                                              pieces)  # fmt: skip
-            valid &= ~fine.unknown()[new]
-            n_lo, n_hi = n_lo - margin, n_hi + margin
+            # (split_step marks a sub-cell without finite bounds invalid, as `split_graph` makes it unknown)
+            n_lo, n_hi, valid, owner = split_step(part.lower[new], part.upper[new], fine.phi_min[new],
+                                                  fine.phi_max[new], pieces)  # fmt: skip
             usable[new[valid]] = True
-            good = np.repeat(valid, per)
-            exits = ((n_lo < dom_lo) | (n_hi > dom_hi)).any(axis=1) & good
-            leaves[new] = np.bincount(np.repeat(np.arange(new.size), per), weights=exits, minlength=new.size) > 0
-            keep = good
-            if grid_exit == "fail":  # as `touched_cells`: a piece wholly past the grid touches nothing
-                keep = keep & ((n_hi >= dom_lo) & (n_lo <= dom_hi)).all(axis=1)
-            lo, hi = grid.index_ranges(np.where(keep[:, None], n_lo, 0.0), np.where(keep[:, None], n_hi, 0.0))
-            hi[~keep] = lo[~keep] - 1  # an empty range
+            good = valid[owner]
+            n_lo, n_hi = np.where(good[:, None], n_lo - margin, 0.0), np.where(good[:, None], n_hi + margin, 0.0)
+            lo, hi, exits = touched_ranges(grid, n_lo, n_hi, grid_exit=grid_exit)
+            hi[~good] = lo[~good] - 1  # an invalid sub-cell's pieces touch nothing (it is unusable: all cells)
+            leaves[new] = np.bincount(owner, weights=exits.any(axis=1) & good, minlength=new.size) > 0
             slot[new] = r_lo.shape[0] + np.arange(new.size)
             r_lo = np.concatenate([r_lo, lo.reshape(-1, per, 2).astype(np.int32)])
             r_hi = np.concatenate([r_hi, hi.reshape(-1, per, 2).astype(np.int32)])
@@ -574,6 +578,11 @@ def refine_edges(
     *,
     graph_level: int | None = 0,
     sets_level: int | None = None,
+    steps: int = 1,
+    max_steps: int = 50,
+    pieces: tuple[int, int] = (1, 1),
+    grid_exit: str = "clamp",
+    margin: float = 0.0,
     **kwargs,
 ) -> Outcome:
     """`refine_cells` on the graph whose nodes are the sub-cells of level ``graph_level`` (`subdivide`: each
@@ -591,18 +600,16 @@ def refine_edges(
     levels = [graph_level] if graph_level is not None else list(range(AUTO_GRAPH_LEVEL, -1, -1))
     for level in levels:
         try:
-            out = _on_level(table, bounds_fn, initial, level, **kwargs)
+            out = _on_level(table, bounds_fn, initial, level, steps=steps, max_steps=max_steps, pieces=pieces,
+                            grid_exit=grid_exit, margin=margin, **kwargs)  # fmt: skip
         except TooManyEdges:
             if level == levels[-1]:
                 raise
             continue
         if sets_level is None or sets_level <= out.graph_level:
             return out
-        steps, max_steps = kwargs.get("steps", 1), kwargs.get("max_steps", 50)
-        finer = sub_cell_sets(
-            table, initial, sets_level, max_steps=steps * -(-max_steps // steps), pieces=kwargs.get("pieces", (1, 1)),
-            grid_exit=kwargs.get("grid_exit", "clamp"), margin=kwargs.get("margin", 0.0),
-        )  # fmt: skip
+        finer = sub_cell_sets(table, initial, sets_level, max_steps=steps * -(-max_steps // steps), pieces=pieces,
+                              grid_exit=grid_exit, margin=margin)  # fmt: skip
         return dataclasses.replace(out, p2=both_sets(out.p2, finer, steps), sets_level=sets_level)
     raise AssertionError("unreachable")
 
@@ -754,10 +761,10 @@ def refine_cells(
             ok = np.flatnonzero(~unk)
             cs = todo[ok]
             chains.update((c, mine[c]) for c in cs.tolist())
-            was_unknown = unknown[cs]
-            new_row = _rows_within(touched[ok], rows[cs], was_unknown)  # a known cell keeps only what both say
+            was_unknown, old_row = unknown[cs], rows[cs]
+            new_row = _rows_within(touched[ok], old_row, was_unknown)  # a known cell keeps only what both say
             new_fail = may_fail[cs] & fail[ok]
-            changed = was_unknown | (np.diff(new_row.indptr) != np.diff(rows[cs].indptr)) | (new_fail != may_fail[cs])
+            changed = was_unknown | (np.diff(new_row.indptr) != np.diff(old_row.indptr)) | (new_fail != may_fail[cs])
             rows = _replace_rows(rows, cs, new_row)
             ex_p[cs] = np.where(was_unknown, e_p[ok], ex_p[cs] & e_p[ok])
             ex_t[cs] = np.where(was_unknown, e_t[ok], ex_t[cs] & e_t[ok])
